@@ -1,0 +1,1 @@
+"""Policies and learners over heightmaps (no pybullet)."""

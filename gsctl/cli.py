@@ -1,0 +1,629 @@
+"""The `gsctl` command line: thin typer commands over the library.
+
+Domain errors become one readable line on stderr and exit code 1 here, and only here.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from datetime import datetime
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from gsctl import __version__
+from gsctl.config import ConfigError, preset
+
+app = typer.Typer(
+    name="gsctl",
+    help="Grasp & Slide: learn to grasp and slide objects out of clutter (UR5, PyBullet).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+scenario_app = typer.Typer(help="Validate and look at scenario files.", no_args_is_help=True)
+app.add_typer(scenario_app, name="scenario")
+
+console = Console()
+err_console = Console(stderr=True)
+
+PACKAGE_ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_CHECKPOINT = PACKAGE_ROOT / "checkpoints" / "gs-lite.pt"
+"""The shipped lite G&S policy, used when --checkpoint is not given."""
+
+
+class PresetName(str, Enum):
+    paper = "paper"
+    lite = "lite"
+    smoke = "smoke"
+
+
+class Method(str, Enum):
+    gs = "gs"
+    baseline = "baseline"
+
+
+class Density(str, Enum):
+    min = "min"
+    medium = "medium"
+    max = "max"
+    complicated = "complicated"
+
+
+class PolicyName(str, Enum):
+    learned = "learned"
+    heuristic = "heuristic"
+    random = "random"
+
+
+class ExportFormat(str, Enum):
+    torchscript = "torchscript"
+    onnx = "onnx"
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """Exceptions that mean bad input or a refused file: one line, exit 1."""
+    from gsctl.evaluation import EvaluationError
+    from gsctl.results import CheckpointError
+    from gsctl.scenarios import ScenarioError
+    from gsctl.training import TrainingError
+
+    errors: list[type[BaseException]] = [
+        ConfigError,
+        CheckpointError,
+        EvaluationError,
+        ScenarioError,
+        TrainingError,
+    ]
+    try:
+        from gsctl.model.backbones import PretrainedError
+
+        errors.append(PretrainedError)
+    except ImportError:
+        pass
+    for module, name in (("gsctl.export", "ExportError"), ("gsctl.compare", "CompareError")):
+        try:
+            errors.append(getattr(__import__(module, fromlist=[name]), name))
+        except (ImportError, AttributeError):
+            pass
+    return tuple(errors)
+
+
+@contextmanager
+def user_errors() -> Iterator[None]:
+    """Turn domain errors into `error: <message>` and exit code 1."""
+    try:
+        yield
+    except _user_errors() as exc:
+        err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        raise typer.Exit(1) from None
+
+
+def _stamp() -> str:
+    return datetime.now().strftime("%Y%m%d-%H%M%S")
+
+
+def _fmt(value: Any, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def version_callback(value: bool) -> None:
+    if value:
+        console.print(f"gsctl {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: Annotated[
+        bool,
+        typer.Option("--version", callback=version_callback, is_eager=True, help="Print version."),
+    ] = False,
+) -> None:
+    """Grasp & Slide: learn to grasp and slide objects out of clutter (UR5, PyBullet)."""
+
+
+# ---------------------------------------------------------------------------- train
+
+
+@app.command()
+def train(
+    preset_name: Annotated[PresetName, typer.Option("--preset", help="Configuration preset.")] = (
+        PresetName.lite
+    ),
+    method: Annotated[
+        Method, typer.Option(help="gs: deep Q-learning; baseline: binary classification.")
+    ] = Method.gs,
+    backbone: Annotated[
+        str | None,
+        typer.Option(help="Trunk: densenet121, resnet101, dense_lite, res_lite (preset's)."),
+    ] = None,
+    episodes: Annotated[
+        int | None, typer.Option(min=1, help="Training episodes (preset's default).")
+    ] = None,
+    objects: Annotated[int | None, typer.Option(min=1, help="Objects per training clutter.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the whole run.")] = 0,
+    no_slide_rewards: Annotated[
+        bool, typer.Option("--no-slide-rewards", help="Slides earn 0 (ablation).")
+    ] = False,
+    no_depth: Annotated[
+        bool, typer.Option("--no-depth", help="RGB trunk only, no DDD trunk (ablation).")
+    ] = False,
+    pretrained: Annotated[
+        Path | None, typer.Option(help="Local ImageNet state dict file for the trunks.")
+    ] = None,
+    double_q: Annotated[
+        bool, typer.Option("--double-q", help="Target network for the bootstrap term.")
+    ] = False,
+    device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
+    run_dir: Annotated[
+        Path | None, typer.Option(help="Run folder (default runs/<method>-<preset>-<seed>-<time>).")
+    ] = None,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Continue the run in --run-dir from its checkpoint.")
+    ] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", help="One log line per episode.")] = False,
+    gui: Annotated[bool, typer.Option("--gui", help="Open PyBullet's window.")] = False,
+) -> None:
+    """Train G&S (or the supervised baseline) in the simulated work cell."""
+    from gsctl.training import Trainer, TrainingError, TrainingInterrupted, default_run_dir
+
+    with user_errors():
+        config = preset(preset_name.value)
+        train_over: dict[str, Any] = {"method": method.value, "seed": seed, "device": device}
+        model_over: dict[str, Any] = {}
+        if episodes is not None:
+            train_over["episodes"] = episodes
+            train_over["epsilon_decay_episodes"] = episodes
+        if objects is not None:
+            train_over["objects"] = objects
+        if no_slide_rewards:
+            train_over["slide_rewards"] = False
+        if double_q:
+            train_over["double_q"] = True
+        if pretrained is not None:
+            if not pretrained.is_file():
+                raise TrainingError(f"--pretrained: file not found: {pretrained}")
+            train_over["pretrained"] = str(pretrained)
+        if backbone is not None:
+            from gsctl.model.backbones import TRUNK_NAMES
+
+            if backbone not in TRUNK_NAMES:
+                raise ConfigError(
+                    f"--backbone: unknown backbone {backbone!r}; expected one of "
+                    f"{', '.join(TRUNK_NAMES)}"
+                )
+            model_over["backbone"] = backbone
+        if no_depth:
+            model_over["depth"] = False
+        config = config.with_overrides(train=train_over, model=model_over)
+        if gui:
+            config = config.with_overrides(sim={"gui": True})
+        if resume and run_dir is None:
+            raise TrainingError("--resume needs --run-dir DIR (the run to continue)")
+        folder = run_dir or default_run_dir(config)
+        trainer = Trainer(config, folder, resume=resume, episodes=episodes)
+        total = trainer.config.train.episodes
+        console.print(
+            f"training {trainer.config.train.method} ({trainer.config.preset}, "
+            f"{trainer.config.model.backbone}) in {folder}: episodes {trainer.episode}..{total}"
+        )
+        try:
+            _train_with_progress(trainer, quiet)
+        except TrainingInterrupted as stop:
+            err_console.print(
+                f"interrupted: {stop.episode} episodes saved; continue with "
+                f"gsctl train --resume --run-dir {stop.run_dir}"
+            )
+            raise typer.Exit(130) from None
+        console.print(f"done: {trainer.episode} episodes in {folder}")
+
+
+def _train_with_progress(trainer: Any, quiet: bool) -> None:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    def line(report: Any) -> str:
+        row = report.row
+        return (
+            f"ep {report.episode}: placed {row['placed']}/{row['objects']} in {row['actions']} "
+            f"actions, success {_fmt(report.running_success)} grasp {_fmt(report.running_grasp)} "
+            f"(last 50), eps {row['epsilon']:.3f}, loss {_fmt(row['loss_mean'], 4)}, "
+            f"{row['wall_s']:.1f}s"
+        )
+
+    if quiet or not sys.stdout.isatty():
+        trainer.run(lambda report: console.print(line(report), highlight=False))
+        return
+    columns = (
+        TextColumn("[bold]train"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("{task.description}"),
+    )
+    with Progress(*columns, console=console) as progress:
+        task = progress.add_task("", total=trainer.config.train.episodes, completed=trainer.episode)
+
+        def on_episode(report: Any) -> None:
+            progress.update(
+                task,
+                completed=report.episode + 1,
+                description=(
+                    f"success {_fmt(report.running_success)} grasp {_fmt(report.running_grasp)} "
+                    f"eps {report.row['epsilon']:.3f} loss {_fmt(report.row['loss_mean'], 4)}"
+                ),
+            )
+
+        trainer.run(on_episode)
+
+
+# ----------------------------------------------------------------------- evaluation
+
+
+def _policy_spec(
+    policy: PolicyName,
+    checkpoint: Path | None,
+    preset_name: PresetName,
+    device: str,
+    gui: bool,
+    learn: bool,
+) -> Any:
+    from gsctl.evaluation import PolicySpec, load_learned
+    from gsctl.results import CheckpointError
+
+    if policy is PolicyName.learned:
+        path = checkpoint or DEFAULT_CHECKPOINT
+        if not path.is_file():
+            raise CheckpointError(
+                f"--checkpoint: {path} not found"
+                + (" (no shipped policy yet; train one with gsctl train)" if checkpoint is None else "")
+            )
+        config, _ = load_learned(str(path), "cpu")
+        spec_device = "cpu" if device == "auto" else device
+    else:
+        config = preset(preset_name.value)
+        spec_device = "cpu"
+    if gui:
+        config = config.with_overrides(sim={"gui": True})
+    if learn:
+        config = config.with_overrides(eval={"learn": True})
+    return PolicySpec(
+        kind=policy.value,
+        config=config,
+        checkpoint=str(checkpoint or DEFAULT_CHECKPOINT) if policy is PolicyName.learned else "",
+        device=spec_device,
+        learn=learn,
+    )
+
+
+def _summary_table(title: str, summary: list[dict[str, Any]]) -> Table:
+    table = Table(title=title)
+    for name in ("category", "episodes", "success rate", "grasp success", "completion",
+                 "action efficiency", "actions", "s / episode"):  # fmt: skip
+        table.add_column(name, justify="left" if name == "category" else "right")
+    for row in summary:
+
+        def cell(key: str, row: dict[str, Any] = row) -> str:
+            ci = row.get(f"{key}_ci95")
+            text = _fmt(row[key])
+            return text if ci is None or ci != ci else f"{text} ± {ci:.3f}"
+
+        table.add_row(
+            row["category"],
+            str(row["episodes"]),
+            cell("success_rate"),
+            cell("grasp_success"),
+            cell("completion"),
+            cell("action_efficiency"),
+            _fmt(row["actions_mean"], 1),
+            _fmt(row["wall_s_mean"], 1),
+        )
+    return table
+
+
+def _run_evaluation(
+    spec: Any,
+    jobs: list[Any],
+    categories: list[str],
+    out: Path,
+    workers: int,
+    hook: Callable[..., None] | None,
+    title: str,
+) -> None:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from gsctl.evaluation import evaluate, write_results
+
+    with Progress(
+        TextColumn(f"[bold]{title}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        disable=not sys.stdout.isatty(),
+    ) as progress:
+        task = progress.add_task("", total=len(jobs))
+        rows = evaluate(spec, jobs, workers, hook, lambda row: progress.advance(task))
+    summary = write_results(out, rows, categories)
+    console.print(_summary_table(f"{title} ({spec.kind})", summary))
+    console.print(f"wrote {out / 'episodes.csv'} and {out / 'summary.csv'}")
+
+
+def _visual_hook(record: Path | None, heatmaps: Path | None) -> tuple[Any, Any]:
+    """An episode hook writing a video and/or Q-map pictures, and a finisher."""
+    if record is None and heatmaps is None:
+        return None, lambda: None
+    from gsctl.config import ACTION_NAMES
+    from gsctl.visualize import VideoRecorder, caption, q_grid, write_png
+
+    recorder = VideoRecorder(record) if record is not None else None
+
+    def hook(env, step, obs, decision, policy, reward, info) -> None:  # noqa: ANN001
+        if recorder is not None:
+            frame = env.render_frame(480, 360)
+            if decision is None:
+                lines = [f"start: {info['objects']} objects"]
+            else:
+                a = decision.action
+                lines = [
+                    f"step {step}: {ACTION_NAMES[a.kind]} rot {a.rotation} at ({a.row}, {a.col})",
+                    f"reward {reward:.1f}  {info.get('reason', '')}",
+                ]
+            recorder.add(caption(frame, lines))
+        q = getattr(policy, "last_q", None)
+        if heatmaps is not None and decision is not None and q is not None:
+            a = decision.action
+            image = q_grid(q, obs["color"], (a.kind, a.rotation, a.row, a.col))
+            write_png(heatmaps / f"decision_{step:03d}.png", image)
+
+    def finish() -> None:
+        if recorder is not None:
+            recorder.close()
+
+    return hook, finish
+
+
+@app.command("eval")
+def eval_command(
+    checkpoint: Annotated[
+        Path | None, typer.Option(help="Checkpoint file (default: checkpoints/gs-lite.pt).")
+    ] = None,
+    density: Annotated[
+        list[Density] | None, typer.Option(help="Clutter density (repeatable).")
+    ] = None,
+    scenario: Annotated[
+        list[Path] | None, typer.Option(help="Scenario TOML file (repeatable).")
+    ] = None,
+    episodes: Annotated[
+        int, typer.Option(min=1, help="Episodes per density (per file for scenarios).")
+    ] = 10,
+    seed: Annotated[int, typer.Option(help="Evaluation seed.")] = 1000,
+    out: Annotated[Path | None, typer.Option(help="Output folder for the CSV files.")] = None,
+    policy: Annotated[PolicyName, typer.Option(help="Policy to evaluate.")] = PolicyName.learned,
+    preset_name: Annotated[
+        PresetName, typer.Option("--preset", help="Preset for heuristic/random policies.")
+    ] = PresetName.lite,
+    record: Annotated[Path | None, typer.Option(help="MP4 video of the first episode.")] = None,
+    heatmaps: Annotated[
+        Path | None, typer.Option(help="Folder for one Q-map PNG per decision (first episode).")
+    ] = None,
+    workers: Annotated[int, typer.Option(min=1, help="Parallel episode processes.")] = 1,
+    learn: Annotated[bool, typer.Option("--learn", help="Test-time learning.")] = False,
+    device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
+    gui: Annotated[bool, typer.Option("--gui", help="Open PyBullet's window.")] = False,
+) -> None:
+    """Evaluate a policy greedily on clutter densities and scenario files."""
+    from gsctl.evaluation import plan_jobs
+    from gsctl.scenarios import complicated_scenarios, load_scenario
+
+    with user_errors():
+        densities = [d.value for d in density or []]
+        files = list(scenario or [])
+        if not densities and not files:
+            densities = ["max"]
+        for path in files:
+            load_scenario(path)
+        spec = _policy_spec(policy, checkpoint, preset_name, device, gui, learn)
+        complicated = complicated_scenarios() if "complicated" in densities else []
+        for path in complicated:
+            load_scenario(path)
+        jobs = plan_jobs(densities, files, episodes, seed, complicated)
+        categories = densities + (["scenario"] if files else [])
+        folder = out or Path("results") / f"eval-{policy.value}-{_stamp()}"
+        hook, finish = _visual_hook(record, heatmaps)
+        _run_evaluation(spec, jobs, categories, folder, workers if hook is None else 1, hook, "eval")
+        finish()
+
+
+app.command("evaluate", help="Alias of `gsctl eval`.")(eval_command)
+
+
+@app.command("test-clutter")
+def test_clutter(
+    checkpoint: Annotated[
+        Path | None, typer.Option(help="Checkpoint file (default: checkpoints/gs-lite.pt).")
+    ] = None,
+    episodes: Annotated[int, typer.Option(min=1, help="Episodes per density.")] = 30,
+    seed: Annotated[int, typer.Option(help="Evaluation seed.")] = 1000,
+    out: Annotated[Path | None, typer.Option(help="Output folder for the CSV files.")] = None,
+    policy: Annotated[PolicyName, typer.Option(help="Policy to evaluate.")] = PolicyName.learned,
+    preset_name: Annotated[
+        PresetName, typer.Option("--preset", help="Preset for heuristic/random policies.")
+    ] = PresetName.lite,
+    workers: Annotated[int, typer.Option(min=1, help="Parallel episode processes.")] = 1,
+    device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
+) -> None:
+    """The paper's Table 1: min, medium, max clutter and the complicated scenarios."""
+    from gsctl.evaluation import CATEGORIES, plan_jobs
+    from gsctl.scenarios import complicated_scenarios, load_scenario
+
+    with user_errors():
+        spec = _policy_spec(policy, checkpoint, preset_name, device, False, False)
+        complicated = complicated_scenarios()
+        for path in complicated:
+            load_scenario(path)
+        jobs = plan_jobs(list(CATEGORIES), [], episodes, seed, complicated)
+        folder = out or Path("results") / f"test-clutter-{policy.value}-{_stamp()}"
+        _run_evaluation(spec, jobs, list(CATEGORIES), folder, workers, None, "test-clutter")
+
+
+# ---------------------------------------------------------------- compare / export / bench
+
+
+@app.command()
+def compare(
+    variants: Annotated[
+        list[str],
+        typer.Argument(
+            help="gs baseline resnet no-slide-rewards no-pretrained no-depth heuristic random"
+        ),
+    ],
+    preset_name: Annotated[PresetName, typer.Option("--preset", help="Preset.")] = PresetName.lite,
+    episodes: Annotated[
+        int | None, typer.Option(min=1, help="Training episodes per learned variant.")
+    ] = None,
+    eval_episodes: Annotated[
+        int, typer.Option(min=1, help="Evaluation episodes per density.")
+    ] = 10,
+    seed: Annotated[int, typer.Option(help="Seed of training and evaluation.")] = 0,
+    out: Annotated[Path | None, typer.Option(help="Output folder.")] = None,
+    from_runs: Annotated[
+        list[Path] | None,
+        typer.Option("--from", help="Existing run folder to reuse instead of training."),
+    ] = None,
+    pretrained: Annotated[
+        Path | None, typer.Option(help="ImageNet state dict for the pretrained side.")
+    ] = None,
+    jobs: Annotated[int, typer.Option(min=1, help="Variants trained in parallel.")] = 1,
+) -> None:
+    """Train and evaluate variants side by side (G&S, baseline, ResNet, ablations)."""
+    from gsctl.compare import run_compare
+
+    with user_errors():
+        folder = out or Path("results") / f"compare-{_stamp()}"
+        table = run_compare(
+            variants,
+            preset(preset_name.value),
+            episodes=episodes,
+            eval_episodes=eval_episodes,
+            seed=seed,
+            out=folder,
+            from_runs=list(from_runs or []),
+            pretrained=str(pretrained) if pretrained else "",
+            jobs=jobs,
+            log=lambda text: console.print(text, highlight=False),
+        )
+        console.print(table)
+        console.print(f"wrote {folder}")
+
+
+@app.command()
+def export(
+    out: Annotated[Path, typer.Option(help="Output model file.")],
+    export_format: Annotated[
+        ExportFormat, typer.Option("--format", help="torchscript or onnx.")
+    ] = ExportFormat.torchscript,
+    checkpoint: Annotated[
+        Path | None, typer.Option(help="Checkpoint file (default: checkpoints/gs-lite.pt).")
+    ] = None,
+) -> None:
+    """Export the Q-network (all FCNs and rotations) with a JSON manifest."""
+    from gsctl.export import export_checkpoint
+
+    with user_errors():
+        manifest = export_checkpoint(checkpoint or DEFAULT_CHECKPOINT, export_format.value, out)
+        console.print(f"wrote {out} and {manifest}")
+
+
+@app.command()
+def bench(
+    preset_name: Annotated[PresetName, typer.Option("--preset", help="Preset.")] = PresetName.lite,
+    device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "cpu",
+    repeat: Annotated[int, typer.Option(min=1, help="Repetitions of each measurement.")] = 5,
+    json_path: Annotated[Path | None, typer.Option("--json", help="Write results as JSON.")] = None,
+) -> None:
+    """Measure decision, training-step and simulation speed, and the optimisation ratios."""
+    from gsctl.bench import bench_table, run_bench
+
+    with user_errors():
+        results = run_bench(
+            preset(preset_name.value),
+            device=device,
+            repeat=repeat,
+            json_path=json_path,
+            log=lambda text: console.print(text, highlight=False),
+        )
+        console.print(bench_table(results))
+
+
+@app.command()
+def curve(
+    run: Annotated[Path, typer.Argument(help="Run folder or its episodes.csv.")],
+    out: Annotated[Path, typer.Option(help="PNG file to write.")],
+    window: Annotated[int, typer.Option(min=1, help="Moving-average window, episodes.")] = 50,
+) -> None:
+    """Draw a training curve (success rate, grasp success vs episode) from episodes.csv."""
+    from gsctl.results import read_csv
+    from gsctl.training import TrainingError
+    from gsctl.visualize import line_plot, training_curves, write_png
+
+    with user_errors():
+        path = run / "episodes.csv" if run.is_dir() else run
+        if not path.is_file():
+            raise TrainingError(f"{path}: no episodes.csv here")
+        rows = read_csv(path)
+        if not rows or "success_rate" not in rows[0]:
+            raise TrainingError(f"{path}: no episode rows with a success_rate column")
+        image = line_plot(
+            training_curves(rows, window),
+            f"training ({len(rows)} episodes, moving average over {window})",
+            "episode",
+            "rate",
+        )
+        write_png(out, image)
+        console.print(f"wrote {out}")
+
+
+# ------------------------------------------------------------------------- scenarios
+
+
+@scenario_app.command("check")
+def scenario_check(
+    files: Annotated[list[Path], typer.Argument(help="Scenario TOML files.")],
+    preset_name: Annotated[PresetName, typer.Option("--preset", help="Preset.")] = PresetName.lite,
+) -> None:
+    """Validate scenario files: format, shapes, workspace bounds, and that they settle."""
+    from gsctl.scenarios import check_scenario
+
+    with user_errors():
+        config = preset(preset_name.value)
+        for path in files:
+            scene = check_scenario(path, config.workspace, config.sim)
+            console.print(f"ok  {path}: {scene.name} ({len(scene.objects)} objects)")
+
+
+@scenario_app.command("show")
+def scenario_show(
+    file: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
+    out: Annotated[Path, typer.Option(help="PNG file to write.")],
+    preset_name: Annotated[PresetName, typer.Option("--preset", help="Preset.")] = PresetName.lite,
+) -> None:
+    """Picture of the settled scene: camera view, colour and height heightmaps."""
+    from gsctl.scenarios import render_scenario
+
+    with user_errors():
+        config = preset(preset_name.value)
+        render_scenario(file, out, config.workspace, config.sim)
+        console.print(f"wrote {out}")
+

@@ -1,0 +1,425 @@
+"""Configuration: frozen dataclasses and the three presets.
+
+Every constant of the method lives here and is passed in to the code that uses
+it; nothing downstream re-types a workspace bound, a pixel size or a reward.
+A run writes its `Config` to `config.json` (`to_dict`) and reads it back with
+`Config.from_dict`.
+
+Presets:
+    paper: the paper's configuration (224x224 at 2 mm, 16 rotations, DenseNet-121
+        trunks, SGD 1e-2 / momentum 0.9 / weight decay 1e-3, epsilon 0.3 -> 0.1,
+        3000 episodes). Meant for a GPU.
+    lite: the same method sized to learn on 2 CPU cores (see `lite()` for each
+        choice and why).
+    smoke: tiny; for tests and CI.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+ACTION_NAMES: tuple[str, ...] = ("grasp", "left_slide", "right_slide")
+"""The three primitives, in the order of the Q-network's first output axis."""
+
+DENSITIES: dict[str, tuple[int, int]] = {"min": (6, 10), "medium": (15, 20), "max": (25, 30)}
+"""Random clutter densities: inclusive object-count ranges."""
+
+PRESETS: tuple[str, ...] = ("paper", "lite", "smoke")
+
+
+class ConfigError(ValueError):
+    """A configuration value or file that cannot be used; the message names it."""
+
+
+@dataclass(frozen=True)
+class WorkspaceConfig:
+    """The square workspace on the belt and its heightmap grid."""
+
+    size_m: float = 0.448
+    """Side of the square workspace, metres."""
+    pixels: int = 224
+    """Heightmap side, pixels (the heightmap is pixels x pixels)."""
+    origin_world: tuple[float, float, float] = (0.45, 0.0, 0.3)
+    """Workspace-frame origin (centre of the workspace on the belt surface) in world metres."""
+
+    @property
+    def pixel_size(self) -> float:
+        """Side of one heightmap pixel, metres."""
+        return self.size_m / self.pixels
+
+    @property
+    def half(self) -> float:
+        """Half the workspace side, metres."""
+        return self.size_m / 2.0
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The PyBullet work cell: physics, robot motion, sensors, primitives."""
+
+    time_step: float = 1.0 / 240.0
+    """Physics step, seconds."""
+    solver_iterations: int = 50
+    """PyBullet constraint-solver iterations per step."""
+    feed: str = "drop"
+    """How a clutter enters: 'drop' spawns it above the workspace, 'belt' above the belt upstream."""
+    belt_speed: float = 0.15
+    """Conveyor surface speed while feeding, m/s."""
+    drop_height: float = 0.12
+    """Height above the belt from which random clutter objects are dropped, metres."""
+    settle_steps: int = 240
+    """Maximum physics steps to let a dropped or pushed scene come to rest."""
+    joint_speed_scale: float = 0.5
+    """Fraction of the UR5's rated joint speeds used for motions."""
+    teleport_free_space: bool = True
+    """Skip physics for arm moves along planner-verified collision-free paths (contact phases stay simulated)."""
+    grasp_depth: float = 0.02
+    """How far below the surface height at p the fingertips go for a grasp, metres."""
+    min_grasp_height: float = 0.008
+    """Lowest fingertip height above the belt for a grasp, metres (never into the belt)."""
+    slide_length: float = 0.08
+    """Length of a slide (straight push), metres."""
+    slide_height: float = 0.012
+    """Minimum fingertip height above the belt during a slide, metres."""
+    approach_height: float = 0.15
+    """Height above the target of the pre-grasp / pre-slide pose, metres."""
+    gripper_force: float = 20.0
+    """Finger closing force, newtons."""
+    max_push_force: float = 60.0
+    """A slide stops early when the contact force exceeds this, newtons."""
+    planning_time: float = 1.0
+    """Time limit of one OMPL RRT-Connect query, seconds."""
+    planner: str = "ompl"
+    """Motion planner: 'ompl' (RRT-Connect) or 'straight' (joint-space line, for tests)."""
+    change_area_m2: float = 3.0e-4
+    """A slide changed the scene when at least this much area changed height, square metres."""
+    change_height_m: float = 0.01
+    """Height difference that counts a heightmap pixel as changed, metres."""
+    no_change_limit: int = 10
+    """Episode ends after this many consecutive actions that changed nothing."""
+    max_actions: int = 0
+    """Action cap per episode; 0 means max(30, 3 N)."""
+    perspective_camera: bool = True
+    """Fuse the perspective sensor's point cloud with the orthographic sensor's heightmap."""
+    camera_ray_top: float = 0.5
+    """Height above the belt where the orthographic sensor's vertical rays start, metres."""
+    perspective_eye: tuple[float, float, float] = (0.55, 0.0, 0.55)
+    """Perspective camera position in the workspace frame (beyond +x, facing the robot), metres."""
+    perspective_target: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Workspace-frame point the perspective camera looks at, metres."""
+    perspective_fov_deg: float = 42.0
+    """Vertical field of view of the perspective camera, degrees."""
+    perspective_resolution: tuple[int, int] = (320, 240)
+    """Perspective sensor image (width, height), pixels."""
+    camera_near: float = 0.05
+    """Near clipping plane of the cameras, metres."""
+    camera_far: float = 2.0
+    """Far clipping plane of the perspective camera, metres."""
+    perspective_fuse_margin: float = 0.002
+    """A perspective point overrides a pixel's ray height and colour only when higher by this, m."""
+    drop_spacing: float = 0.01
+    """Vertical gap between a dropped clutter object and those stacked below it, metres."""
+    clutter_region: float = 0.5
+    """Random clutter positions lie within this fraction of the workspace half-side."""
+    scenario_penetration_tol: float = 0.001
+    """Largest initial interpenetration of two scenario objects a check accepts, metres."""
+    gui: bool = False
+    """Open PyBullet's GUI window (needs a display)."""
+    belt_margin: float = 0.06
+    """Belt width beyond each x side of the workspace, metres."""
+    belt_upstream: float = 0.9
+    """Belt length upstream (+y) of the workspace's upstream edge, metres."""
+    belt_runout: float = 0.06
+    """Belt length downstream (-y) of the IR beam, metres."""
+    belt_friction: float = 0.8
+    """Lateral friction coefficient of the belt surface."""
+    feed_distance: float = 0.45
+    """How far upstream (+y) of their scene positions belt-fed objects start, metres."""
+    beam_height: float = 0.008
+    """Height of the belt's IR beam above the belt surface, metres."""
+    basket_center: tuple[float, float] = (0.0, -0.45)
+    """World (x, y) of the basket's centre, metres."""
+    basket_size: float = 0.26
+    """Inner side of the square basket, metres."""
+    basket_floor_z: float = 0.15
+    """World height of the basket's inner floor, metres."""
+    basket_wall_height: float = 0.12
+    """Height of the basket's walls above its floor, metres."""
+    release_height: float = 0.14
+    """Tool height above the basket rim where a held object is released, metres."""
+    collision_margin: float = 0.004
+    """Clearance the planner keeps between the arm and the obstacles, metres."""
+    plan_resolution: float = 0.02
+    """Largest joint step between collision-checked waypoints of a planned path, radians."""
+    settle_speed: float = 0.01
+    """Objects count as at rest below this linear speed, m/s."""
+    descend_force_limit: float = 30.0
+    """A descent onto the target stops (collision) when the finger contact force exceeds this, N."""
+    surface_window: float = 0.006
+    """Radius of the heightmap window whose maximum is the surface height at p, metres."""
+
+    def action_cap(self, objects: int) -> int:
+        """The episode's action cap for a clutter of `objects`."""
+        return self.max_actions if self.max_actions > 0 else max(30, 3 * objects)
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """The reward scheme of the paper's section 3."""
+
+    placed: float = 1.0
+    """Object grasped and placed in the basket."""
+    grasped: float = 0.8
+    """Object grasped (jaw beam broken) but dropped before the basket."""
+    slide_changed: float = 0.5
+    """A slide that changed the scene; 0 with --no-slide-rewards."""
+    failed: float = 0.0
+    """Anything else."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The Q-network: three FCNs (grasp, left_slide, right_slide) x R rotations."""
+
+    backbone: str = "densenet121"
+    """Trunk architecture: densenet121, resnet101, dense_lite, res_lite."""
+    rotations: int = 16
+    """Number of heightmap rotations R; rotation i has yaw i * 360 / R degrees."""
+    depth: bool = True
+    """Use the depth (DDD) trunk beside the RGB trunk; False is the no-depth ablation."""
+    memory_efficient: bool = True
+    """Recompute DenseNet concatenation/BN/ReLU/1x1 conv in backward (Pleiss et al. 2017)."""
+    width: int = 32
+    """Growth rate / base width of the lite trunks (ignored by densenet121 and resnet101)."""
+    head_channels: int = 64
+    """Channels of the first 1x1 convolution of each FCN head."""
+    color_mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
+    """ImageNet RGB mean used to normalise colour in 0..1."""
+    color_std: tuple[float, float, float] = (0.229, 0.224, 0.225)
+    """ImageNet RGB standard deviation."""
+    height_mean: float = 0.01
+    """Mean subtracted from heights, metres."""
+    height_std: float = 0.03
+    """Standard deviation heights are divided by, metres."""
+    bf16: bool = False
+    """bf16 autocast for CPU decisions (only where measured to keep Q within tolerance)."""
+    channels_last: bool = True
+    """Run the FCNs in channels-last memory format (measured faster on CPU convolutions)."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The learner and the training loop."""
+
+    method: str = "gs"
+    """'gs' (deep Q-learning, the paper's method) or 'baseline' (binary classification)."""
+    episodes: int = 3000
+    """Training episodes (clutters cleared or cut off)."""
+    objects: int = 10
+    """Objects per training clutter (the paper's N)."""
+    gamma: float = 0.5
+    """Discount factor (the paper does not state it; VPG uses 0.5)."""
+    lr: float = 1e-2
+    """SGD learning rate."""
+    momentum: float = 0.9
+    """SGD momentum."""
+    weight_decay: float = 1e-3
+    """SGD weight decay."""
+    huber_delta: float = 1.0
+    """Huber loss threshold."""
+    epsilon_start: float = 0.3
+    """Exploration probability at the first episode."""
+    epsilon_end: float = 0.1
+    """Exploration probability reached at `epsilon_decay_episodes`."""
+    epsilon_decay_episodes: int = 3000
+    """Episodes over which epsilon decays linearly."""
+    replay_capacity: int = 10000
+    """Transitions kept in the prioritized replay memory."""
+    replay_batch: int = 2
+    """Replayed transitions trained on after each new one (k)."""
+    replay_alpha: float = 0.6
+    """Prioritization exponent alpha."""
+    replay_beta_start: float = 0.4
+    """Importance-sampling exponent at the start; annealed to 1 over training."""
+    replay_eps: float = 1e-3
+    """Added to |TD error| so no transition has zero priority."""
+    double_q: bool = False
+    """Use a target network for the bootstrap term (double DQN)."""
+    target_sync: int = 200
+    """Iterations between target-network syncs when double_q is on."""
+    slide_rewards: bool = True
+    """Slides that change the scene earn RewardConfig.slide_changed; False is the ablation."""
+    pretrained: str = ""
+    """Local ImageNet state-dict file for the trunks; empty trains from scratch."""
+    checkpoint_every: int = 50
+    """Episodes between numbered checkpoints (latest.pt is written every episode)."""
+    seed: int = 0
+    """Seed of the whole run (scenes, exploration, network initialisation)."""
+    device: str = "auto"
+    """'auto', 'cpu' or 'cuda'."""
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """The evaluation protocol."""
+
+    episodes: int = 30
+    """Episodes per density (per file for scenarios)."""
+    seed: int = 1000
+    """Seed of the evaluation; episode i of a category always gets the same scene."""
+    learn: bool = False
+    """Test-time learning (VPG learns at test time)."""
+    learn_lr: float = 1e-4
+    """Learning rate for test-time learning."""
+
+
+@dataclass(frozen=True)
+class Config:
+    """One run: the preset name and all its parts."""
+
+    preset: str = "paper"
+    """Preset this config was built from."""
+    workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
+    """Workspace and heightmap grid."""
+    sim: SimConfig = field(default_factory=SimConfig)
+    """Work cell."""
+    rewards: RewardConfig = field(default_factory=RewardConfig)
+    """Reward scheme."""
+    model: ModelConfig = field(default_factory=ModelConfig)
+    """Q-network."""
+    train: TrainConfig = field(default_factory=TrainConfig)
+    """Learner and loop."""
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    """Evaluation protocol."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-JSON form, the content of config.json."""
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        """config.json text."""
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    @staticmethod
+    def from_dict(data: dict[str, Any], source: str = "config") -> Config:
+        """Rebuild a Config from `to_dict` output; unknown or mistyped fields raise ConfigError."""
+        return _build(Config, data, source)
+
+    def with_overrides(self, **sections: dict[str, Any]) -> Config:
+        """A copy with fields of the named sections replaced, e.g. train={"seed": 3}."""
+        updates = {}
+        for name, values in sections.items():
+            part = getattr(self, name)
+            known = {f.name for f in fields(part)}
+            for key in values:
+                if key not in known:
+                    raise ConfigError(f"{name}.{key}: no such configuration field")
+            updates[name] = replace(part, **values)
+        return replace(self, **updates)
+
+
+def _build(cls: type, data: Any, where: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a table of fields, got {type(data).__name__}")
+    kwargs = {}
+    by_name = {f.name: f for f in fields(cls)}
+    for key, value in data.items():
+        if key not in by_name:
+            raise ConfigError(f"{where}.{key}: no such configuration field")
+        default = getattr(cls(), key)
+        if dataclasses.is_dataclass(default):
+            kwargs[key] = _build(type(default), value, f"{where}.{key}")
+        elif isinstance(default, tuple):
+            kwargs[key] = tuple(value)
+        elif isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise ConfigError(f"{where}.{key}: expected true or false, got {value!r}")
+            kwargs[key] = value
+        elif isinstance(default, float):
+            if not isinstance(value, (int, float)) or isinstance(value, bool):
+                raise ConfigError(f"{where}.{key}: expected a number, got {value!r}")
+            kwargs[key] = float(value)
+        elif isinstance(default, int):
+            if not isinstance(value, int) or isinstance(value, bool):
+                raise ConfigError(f"{where}.{key}: expected an integer, got {value!r}")
+            kwargs[key] = value
+        else:
+            kwargs[key] = value
+    return cls(**kwargs)
+
+
+def paper() -> Config:
+    """The paper's configuration (sections 3.1-3.2); meant for a GPU."""
+    return Config(preset="paper")
+
+
+def lite() -> Config:
+    """The CPU configuration: the same method, sized to learn on 2 cores in hours.
+
+    Differences from `paper`, each for CPU speed:
+        - heightmap 112 x 112 at 4 mm over the same 0.448 m workspace: a 5 cm cube
+          still spans 12 pixels, and each decision costs a quarter of the pixels;
+        - 8 rotations (45 degrees) instead of 16, as in the paper's own 8-rotation
+          experiment; a parallel-jaw grasp is symmetric under 180 degrees, so grasp
+          yaw still has 4 distinct settings plus the slides' 8 directions;
+        - small DenseNet-style trunks (`dense_lite`) instead of DenseNet-121;
+        - fewer episodes (600), with epsilon decaying over them;
+        - lr 1e-3 instead of 1e-2: the small batch-norm trunks trained from scratch
+          diverge at 1e-2 with one-sample updates.
+    """
+    base = paper()
+    return replace(
+        base,
+        preset="lite",
+        workspace=replace(base.workspace, pixels=112),
+        model=replace(base.model, backbone="dense_lite", rotations=8, width=16),
+        train=replace(base.train, episodes=600, epsilon_decay_episodes=600, lr=1e-3),
+    )
+
+
+def smoke() -> Config:
+    """Tiny configuration for tests and CI: coarse grid, 4 rotations, tiny trunks, 3 objects."""
+    base = lite()
+    return replace(
+        base,
+        preset="smoke",
+        workspace=replace(base.workspace, pixels=32),
+        sim=replace(base.sim, planner="straight", settle_steps=120, planning_time=0.2),
+        model=replace(base.model, backbone="dense_lite", rotations=4, width=4, head_channels=8),
+        train=replace(
+            base.train,
+            episodes=2,
+            objects=3,
+            epsilon_decay_episodes=2,
+            replay_batch=1,
+            checkpoint_every=1,
+        ),
+        eval=replace(base.eval, episodes=1),
+    )
+
+
+_PRESET_BUILDERS = {"paper": paper, "lite": lite, "smoke": smoke}
+
+
+def preset(name: str) -> Config:
+    """The named preset; unknown names raise ConfigError listing the valid ones."""
+    try:
+        return _PRESET_BUILDERS[name]()
+    except KeyError:
+        raise ConfigError(
+            f"--preset: unknown preset {name!r}; expected one of {', '.join(PRESETS)}"
+        ) from None
+
+
+def rotation_yaw_deg(index: int, rotations: int) -> float:
+    """World yaw of rotation `index` of `rotations`: index * 360 / rotations degrees."""
+    return index * 360.0 / rotations
+
+
+def rotation_yaw_rad(index: int, rotations: int) -> float:
+    """World yaw of rotation `index`, radians."""
+    return math.radians(rotation_yaw_deg(index, rotations))

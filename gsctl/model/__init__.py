@@ -1,0 +1,1 @@
+"""Q-network: trunks, FCNs and the rotation-batched Q-network (torch only, no pybullet)."""

@@ -1,0 +1,1 @@
+"""PyBullet work cell: UR5, gripper, belt, basket, shapes, sensors, planner, primitives, env (no torch)."""

@@ -1,0 +1,396 @@
+"""The training loop: environment <-> learner, CSV logs, checkpoints, resume.
+
+A run folder holds:
+    config.json        the run's full Config;
+    steps.csv          one row per action (STEP_COLUMNS);
+    episodes.csv       one row per episode (EPISODE_COLUMNS);
+    checkpoints/latest.pt    weights, optimizer, counters and RNG states after the
+                       last finished episode (written every episode);
+    checkpoints/replay.pt    the replay memory matching latest.pt;
+    checkpoints/episode_NNNNN.pt   numbered weights every `checkpoint_every` episodes.
+
+Resume restarts from latest.pt: the episode that was running when the process
+died is replayed from its start (its rows are dropped from the logs), so the
+logs continue without gaps or duplicates and the counters, epsilon, optimizer
+and RNG streams continue as if the run had never stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from gsctl.actions import Outcome
+from gsctl.config import Config, ConfigError
+from gsctl.evaluation import episode_metrics, episode_seed
+from gsctl.results import (
+    CHECKPOINT_FORMAT,
+    CHECKPOINT_VERSION,
+    CheckpointError,
+    CsvLog,
+    atomic_write_text,
+    load_checkpoint,
+    save_torch,
+)
+
+STEP_COLUMNS: tuple[str, ...] = (
+    "episode",
+    "step",
+    "action",
+    "rotation",
+    "row",
+    "col",
+    "q_value",
+    "reward",
+    "grasped",
+    "placed",
+    "changed",
+    "epsilon",
+    "loss",
+    "explored",
+    "iteration",
+    "reason",
+)
+"""steps.csv columns: the DESIGN.md contract first, then additions."""
+
+EPISODE_COLUMNS: tuple[str, ...] = (
+    "episode",
+    "objects",
+    "placed",
+    "actions",
+    "grasps",
+    "grasp_successes",
+    "slides",
+    "slide_changes",
+    "success_rate",
+    "grasp_success",
+    "epsilon",
+    "wall_s",
+    "completed",
+    "iterations",
+    "loss_mean",
+)
+"""Training episodes.csv columns: the contract first, then additions."""
+
+RUNNING_WINDOW = 50
+"""Episodes averaged by the progress display's running success rates."""
+TRAIN_CATEGORY = "train"
+"""Category name that seeds training scenes (never used by evaluation)."""
+
+
+class TrainingError(ValueError):
+    """Bad training input (foreign or empty run folder, missing file); the message names it."""
+
+
+class TrainingInterrupted(Exception):
+    """Ctrl-C during training; the latest checkpoint is intact."""
+
+    def __init__(self, run_dir: Path, episode: int) -> None:
+        super().__init__(f"interrupted; {episode} episodes are saved in {run_dir}")
+        self.run_dir = run_dir
+        self.episode = episode
+
+
+@dataclass
+class EpisodeReport:
+    """What the progress display shows after each episode."""
+
+    episode: int
+    """Index of the episode that just finished."""
+    episodes: int
+    """Total episodes of the run."""
+    row: dict[str, Any]
+    """Its episodes.csv row."""
+    running_success: float
+    """Mean success rate over the last RUNNING_WINDOW episodes."""
+    running_grasp: float
+    """Mean grasp success over the last RUNNING_WINDOW episodes (NaN if no grasps)."""
+
+
+def epsilon_for(config: Config, episode: int) -> float:
+    """Linear decay from epsilon_start to epsilon_end over epsilon_decay_episodes."""
+    t = config.train
+    frac = min(1.0, episode / max(1, t.epsilon_decay_episodes))
+    return t.epsilon_start + frac * (t.epsilon_end - t.epsilon_start)
+
+
+def default_run_dir(config: Config, root: Path = Path("runs")) -> Path:
+    """runs/<method>-<preset>-<seed>-<YYYYmmdd-HHMMSS>."""
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    return root / f"{config.train.method}-{config.preset}-{config.train.seed}-{stamp}"
+
+
+def resolve_device(name: str) -> torch.device:
+    """'auto' -> cuda when available else cpu; 'cuda' without a GPU raises TrainingError."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise TrainingError("--device cuda: no CUDA device is available; use cpu or auto")
+    if name not in ("cpu", "cuda"):
+        raise TrainingError(f"--device: unknown device {name!r}; expected auto, cpu or cuda")
+    return torch.device(name)
+
+
+def build_learner(config: Config, device: torch.device) -> Any:
+    """The Q-network (pretrained trunks if asked) and the learner of config.train.method."""
+    from gsctl.agents.dqn import GSLearner
+    from gsctl.agents.supervised import SupervisedLearner
+    from gsctl.model.qnet import QNetwork
+
+    torch.manual_seed(config.train.seed)
+    qnet = QNetwork(config.model, config.workspace.pixels)
+    if config.train.pretrained:
+        qnet.load_pretrained(config.train.pretrained)
+    qnet.to(device)
+    if config.train.method == "gs":
+        return GSLearner(qnet, config, device)
+    if config.train.method == "baseline":
+        return SupervisedLearner(qnet, config, device)
+    raise ConfigError(f"--method: unknown method {config.train.method!r}; expected gs or baseline")
+
+
+def checkpoint_payload(
+    config: Config, model_state: dict[str, Any], learner_state: dict[str, Any], progress: dict
+) -> dict[str, Any]:
+    """The dict saved as a checkpoint: format, config, weights, learner state, progress."""
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "version": CHECKPOINT_VERSION,
+        "config": config.to_dict(),
+        "model": model_state,
+        "learner": learner_state,
+        "progress": progress,
+    }
+
+
+class Trainer:
+    """One training run in one folder; `run()` trains until config.train.episodes."""
+
+    def __init__(
+        self,
+        config: Config,
+        run_dir: Path,
+        resume: bool = False,
+        episodes: int | None = None,
+    ) -> None:
+        """Args:
+        config: the run's configuration (on resume only its preset and device are used).
+        run_dir: the run folder.
+        resume: continue the run in `run_dir` from its latest checkpoint.
+        episodes: on resume, a new total episode budget (None keeps the stored one).
+        """
+        self.run_dir = Path(run_dir)
+        self.ckpt_dir = self.run_dir / "checkpoints"
+        self.device = resolve_device(config.train.device)
+        if resume:
+            config = self._resume_config(config, episodes)
+        elif (self.run_dir / "config.json").exists():
+            raise TrainingError(
+                f"{self.run_dir}: already holds a run; use --resume to continue it "
+                "or choose another --run-dir"
+            )
+        self.config = config
+        self.learner = build_learner(config, self.device)
+        self.rng = np.random.default_rng(config.train.seed)
+        self.episode = 0
+        self.wall_s = 0.0
+        self.history: deque[dict[str, Any]] = deque(maxlen=RUNNING_WINDOW)
+        if resume:
+            self._restore()
+        else:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(self.run_dir / "config.json", config.to_json() + "\n")
+
+        def keep(row: dict[str, str]) -> bool:
+            return int(row["episode"]) < self.episode
+
+        self.steps_log = CsvLog(self.run_dir / "steps.csv", STEP_COLUMNS, keep)
+        self.episodes_log = CsvLog(self.run_dir / "episodes.csv", EPISODE_COLUMNS, keep)
+
+    def _resume_config(self, requested: Config, episodes: int | None) -> Config:
+        path = self.run_dir / "config.json"
+        if not path.is_file():
+            raise TrainingError(f"{self.run_dir}: no config.json here; nothing to resume")
+        if not (self.ckpt_dir / "latest.pt").is_file():
+            raise TrainingError(f"{self.run_dir}: no checkpoints/latest.pt; nothing to resume")
+        try:
+            stored = Config.from_dict(json.loads(path.read_text()), source=str(path))
+        except (json.JSONDecodeError, ConfigError) as exc:
+            raise TrainingError(f"{path}: not a gsctl run configuration ({exc})") from None
+        if stored.preset != requested.preset:
+            raise TrainingError(
+                f"{self.run_dir}: this run uses preset {stored.preset!r}, not {requested.preset!r}"
+            )
+        # Only the budget and the device may change on resume; the method stays as it was.
+        train: dict[str, Any] = {"device": requested.train.device}
+        if episodes is not None:
+            train["episodes"] = episodes
+        return stored.with_overrides(train=train)
+
+    def _restore(self) -> None:
+        latest = self.ckpt_dir / "latest.pt"
+        data = load_checkpoint(latest, map_location=str(self.device))
+        if data["config"].get("preset") != self.config.preset:
+            raise CheckpointError(f"{latest}: checkpoint of another preset")
+        learner_state = dict(data["learner"])
+        replay_path = self.ckpt_dir / "replay.pt"
+        if replay_path.is_file():
+            replay = torch.load(replay_path, map_location="cpu", weights_only=False)
+            if replay.get("episode") != data["progress"]["episode"]:
+                raise CheckpointError(f"{replay_path}: does not match {latest}")
+            learner_state["replay"] = replay["replay"]
+        try:
+            self.learner.qnet.load_state_dict(data["model"])
+            self.learner.load_state_dict(learner_state)
+        except (RuntimeError, KeyError, ValueError) as exc:
+            raise CheckpointError(f"{latest}: does not fit this run's network ({exc})") from None
+        progress = data["progress"]
+        self.episode = int(progress["episode"])
+        self.wall_s = float(progress["wall_s"])
+        self.rng.bit_generator.state = progress["rng"]
+        torch.set_rng_state(progress["torch_rng"])
+        self.history.extend(progress.get("history", []))
+
+    def _save(self) -> None:
+        progress = {
+            "episode": self.episode,
+            "iteration": int(self.learner.iteration),
+            "wall_s": self.wall_s,
+            "rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "history": list(self.history),
+        }
+        learner_state = self.learner.state_dict()
+        replay = learner_state.pop("replay", None)
+        payload = checkpoint_payload(
+            self.config, self.learner.qnet.state_dict(), learner_state, progress
+        )
+        if replay is not None:
+            save_torch({"episode": self.episode, "replay": replay}, self.ckpt_dir / "replay.pt")
+        save_torch(payload, self.ckpt_dir / "latest.pt")
+        every = self.config.train.checkpoint_every
+        if every > 0 and self.episode % every == 0:
+            numbered = {k: v for k, v in payload.items() if k != "learner"}
+            save_torch(numbered, self.ckpt_dir / f"episode_{self.episode:05d}.pt")
+
+    def run_episode(self) -> dict[str, Any]:
+        """Train through one episode; log its steps; return its episodes.csv row."""
+        from gsctl.agents.replay import Transition
+
+        start = time.perf_counter()
+        cfg = self.config
+        epsilon = epsilon_for(cfg, self.episode)
+        seed = episode_seed(cfg.train.seed, TRAIN_CATEGORY, self.episode)
+        obs, info = self.env.reset(seed=seed, options={"objects": cfg.train.objects})
+        objects = int(info["objects"])
+        outcomes: list[Outcome] = []
+        losses: list[float] = []
+        done = False
+        while not done:
+            decision = self.learner.act(obs, epsilon, self.rng)
+            action = decision.action
+            next_obs, reward, terminated, truncated, info = self.env.step(action)
+            outcome = Outcome(
+                kind=action.kind,
+                grasped=bool(info["grasped"]),
+                placed=bool(info["placed"]),
+                dropped=bool(info["dropped"]),
+                changed=bool(info["changed"]),
+                reason=str(info.get("reason", "")),
+            )
+            outcomes.append(outcome)
+            transition = Transition(
+                color=obs["color"],
+                height=obs["height"],
+                action=action,
+                reward=float(reward),
+                next_color=next_obs["color"],
+                next_height=next_obs["height"],
+                done=bool(terminated),
+                success=outcome.placed if action.kind == 0 else outcome.changed,
+            )
+            loss = float(self.learner.update(transition))
+            losses.append(loss)
+            self.steps_log.write(
+                {
+                    "episode": self.episode,
+                    "step": len(outcomes) - 1,
+                    "action": action.name,
+                    "rotation": action.rotation,
+                    "row": action.row,
+                    "col": action.col,
+                    "q_value": decision.q_value,
+                    "reward": float(reward),
+                    "grasped": outcome.grasped,
+                    "placed": outcome.placed,
+                    "changed": outcome.changed,
+                    "epsilon": epsilon,
+                    "loss": loss,
+                    "explored": decision.explored,
+                    "iteration": int(self.learner.iteration),
+                    "reason": outcome.reason,
+                }
+            )
+            obs = next_obs
+            done = bool(terminated or truncated)
+        metrics = episode_metrics(objects, outcomes)
+        wall = time.perf_counter() - start
+        row = {
+            "episode": self.episode,
+            **{k: metrics[k] for k in EPISODE_COLUMNS if k in metrics},
+            "epsilon": epsilon,
+            "wall_s": wall,
+            "iterations": int(self.learner.iteration),
+            "loss_mean": float(np.mean(losses)) if losses else float("nan"),
+        }
+        self.wall_s += wall
+        return row
+
+    def run(self, on_episode: Callable[[EpisodeReport], None] | None = None) -> int:
+        """Train until config.train.episodes; returns the number of episodes done.
+
+        Raises:
+            TrainingInterrupted: on Ctrl-C; everything up to the last finished
+                episode is saved.
+        """
+        from gsctl.sim.env import GraspSlideEnv
+
+        self.env = GraspSlideEnv(self.config, seed=self.config.train.seed)
+        try:
+            while self.episode < self.config.train.episodes:
+                row = self.run_episode()
+                self.episodes_log.write(row)
+                self.history.append(
+                    {"success_rate": row["success_rate"], "grasp_success": row["grasp_success"]}
+                )
+                self.episode += 1
+                self._save()
+                if on_episode is not None:
+                    on_episode(self._report(row))
+        except KeyboardInterrupt:
+            raise TrainingInterrupted(self.run_dir, self.episode) from None
+        finally:
+            self.env.close()
+            self.steps_log.close()
+            self.episodes_log.close()
+        return self.episode
+
+    def _report(self, row: dict[str, Any]) -> EpisodeReport:
+        sr = [h["success_rate"] for h in self.history]
+        gs = [h["grasp_success"] for h in self.history if h["grasp_success"] == h["grasp_success"]]
+        return EpisodeReport(
+            episode=self.episode - 1,
+            episodes=self.config.train.episodes,
+            row=row,
+            running_success=float(np.mean(sr)) if sr else float("nan"),
+            running_grasp=float(np.mean(gs)) if gs else float("nan"),
+        )

@@ -1,0 +1,84 @@
+"""The command line through typer's CliRunner: commands exist, bad input is one line + exit 1."""
+
+from typer.testing import CliRunner
+
+from gsctl.cli import app
+
+runner = CliRunner()
+
+COMMANDS = ("train", "eval", "evaluate", "test-clutter", "compare", "export", "bench", "scenario")
+
+
+def test_help_lists_every_command():
+    result = runner.invoke(app, ["--help"])
+    assert result.exit_code == 0
+    for name in COMMANDS:
+        assert name in result.output
+
+
+def _one_line_error(result, *needles):
+    assert result.exit_code == 1, result.output
+    text = result.output.strip()
+    assert "Traceback" not in text
+    assert text.startswith("error:"), text
+    for needle in needles:
+        assert needle in text, text
+
+
+def test_unknown_backbone_is_one_clear_line(tmp_path):
+    result = runner.invoke(
+        app, ["train", "--preset", "smoke", "--backbone", "vgg", "--run-dir", str(tmp_path / "r")]
+    )
+    _one_line_error(result, "--backbone", "vgg")
+    assert not (tmp_path / "r").exists()
+
+
+def test_missing_pretrained_file_is_one_clear_line(tmp_path):
+    missing = tmp_path / "nothing.pth"
+    result = runner.invoke(
+        app, ["train", "--preset", "smoke", "--pretrained", str(missing), "--run-dir", str(tmp_path)]
+    )
+    _one_line_error(result, "--pretrained", "nothing.pth")
+
+
+def test_resume_of_empty_or_foreign_folder_is_refused(tmp_path):
+    result = runner.invoke(app, ["train", "--preset", "smoke", "--resume", "--run-dir", str(tmp_path)])
+    _one_line_error(result, str(tmp_path), "nothing to resume")
+    (tmp_path / "config.json").write_text('{"flavour": "vanilla"}')
+    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "checkpoints" / "latest.pt").write_bytes(b"x")
+    result = runner.invoke(app, ["train", "--preset", "smoke", "--resume", "--run-dir", str(tmp_path)])
+    _one_line_error(result, "config.json")
+
+
+def test_eval_with_missing_checkpoint_writes_nothing(tmp_path):
+    out = tmp_path / "out"
+    result = runner.invoke(
+        app, ["eval", "--checkpoint", str(tmp_path / "none.pt"), "--out", str(out)]
+    )
+    _one_line_error(result, "none.pt")
+    assert not out.exists()
+
+
+def test_eval_with_foreign_checkpoint_is_refused(tmp_path):
+    bad = tmp_path / "model.pt"
+    bad.write_bytes(b"\x00\x01 not torch")
+    result = runner.invoke(app, ["eval", "--checkpoint", str(bad), "--out", str(tmp_path / "o")])
+    _one_line_error(result, "model.pt", "checkpoint")
+
+
+def test_unknown_density_is_refused():
+    result = runner.invoke(app, ["eval", "--policy", "random", "--density", "huge"])
+    assert result.exit_code != 0
+    assert "Traceback" not in result.output
+
+
+def test_bad_scenario_file_is_refused_by_name(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\n[[objects]]\nshape = "sphere"\nposition = [0, 0]\n')
+    out = tmp_path / "o"
+    result = runner.invoke(app, ["eval", "--policy", "random", "--scenario", str(bad), "--out", str(out)])
+    _one_line_error(result, "bad.toml", "sphere")
+    assert not out.exists()
+    result = runner.invoke(app, ["scenario", "check", str(bad)])
+    _one_line_error(result, "bad.toml")

@@ -1,0 +1,95 @@
+"""Presets, config round trips and the action vocabulary."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from gsctl.actions import (
+    GRASP,
+    LEFT_SLIDE,
+    RIGHT_SLIDE,
+    Action,
+    Outcome,
+    changed_area_m2,
+    pixel_to_xy,
+    reward,
+    slide_direction,
+    xy_to_pixel,
+)
+from gsctl.config import (
+    Config,
+    ConfigError,
+    RewardConfig,
+    WorkspaceConfig,
+    paper,
+    preset,
+    rotation_yaw_deg,
+)
+
+
+def test_paper_preset_is_the_papers_configuration():
+    cfg = paper()
+    assert cfg.workspace.pixels == 224
+    assert cfg.workspace.pixel_size == pytest.approx(0.002)
+    assert cfg.model.rotations == 16 and cfg.model.backbone == "densenet121"
+    assert (cfg.train.lr, cfg.train.momentum, cfg.train.weight_decay) == (1e-2, 0.9, 1e-3)
+    assert (cfg.train.epsilon_start, cfg.train.epsilon_end) == (0.3, 0.1)
+    assert cfg.train.episodes == 3000 and cfg.train.objects == 10
+
+
+@pytest.mark.parametrize("name", ["paper", "lite", "smoke"])
+def test_config_json_round_trip(name):
+    cfg = preset(name)
+    again = Config.from_dict(json.loads(cfg.to_json()))
+    assert again == cfg
+
+
+def test_unknown_preset_and_field_are_refused_by_name():
+    with pytest.raises(ConfigError, match="--preset"):
+        preset("huge")
+    with pytest.raises(ConfigError, match="train.learning_rate"):
+        Config.from_dict({"train": {"learning_rate": 1.0}})
+    with pytest.raises(ConfigError, match="model.rotations"):
+        Config.from_dict({"model": {"rotations": "eight"}})
+
+
+def test_rotation_yaw_is_i_times_360_over_r():
+    assert [rotation_yaw_deg(i, 16) for i in (0, 1, 4, 15)] == [0.0, 22.5, 90.0, 337.5]
+
+
+def test_pixel_mapping_orientation_and_round_trip():
+    ws = WorkspaceConfig(pixels=112)
+    x, y = pixel_to_xy(0, 111, ws)
+    assert x > 0.2 and y < -0.2  # col grows with +x, row with +y
+    assert xy_to_pixel(*pixel_to_xy(37, 80, ws), ws) == (37, 80)
+    assert pixel_to_xy(0, 0, ws)[0] == pytest.approx(-0.224 + 0.002)
+
+
+def test_slide_directions_are_opposite_ends_of_the_jaw_axis():
+    right = slide_direction(Action(RIGHT_SLIDE, 2, 0, 0), 8)
+    left = slide_direction(Action(LEFT_SLIDE, 2, 0, 0), 8)
+    assert right == pytest.approx((0.0, 1.0), abs=1e-12)  # rotation 2 of 8 is 90 degrees
+    assert left == pytest.approx((-right[0], -right[1]))
+
+
+def test_rewards_follow_the_papers_scheme():
+    r = RewardConfig()
+    assert reward(Outcome(GRASP, grasped=True, placed=True), r) == 1.0
+    assert reward(Outcome(GRASP, grasped=True, dropped=True), r) == 0.8
+    assert reward(Outcome(GRASP), r) == 0.0
+    assert reward(Outcome(LEFT_SLIDE, changed=True), r) == 0.5
+    assert reward(Outcome(RIGHT_SLIDE, changed=True), r, slide_rewards=False) == 0.0
+    assert reward(Outcome(RIGHT_SLIDE), r) == 0.0
+
+
+def test_changed_area_is_in_square_metres_at_any_resolution():
+    for pixels in (32, 112, 224):
+        ws = WorkspaceConfig(pixels=pixels)
+        before = np.zeros((pixels, pixels), np.float32)
+        after = before.copy()
+        n = pixels // 4
+        after[:n, :n] = 0.05
+        expected = (n * ws.pixel_size) ** 2
+        assert math.isclose(changed_area_m2(before, after, ws, 0.01), expected, rel_tol=1e-6)

@@ -1,0 +1,60 @@
+"""Crash-safe files: atomic writes and appended CSV logs."""
+
+import pytest
+
+from gsctl.results import (
+    CheckpointError,
+    CsvLog,
+    atomic_write_text,
+    load_checkpoint,
+    read_csv,
+    write_csv,
+)
+
+
+def test_atomic_write_leaves_no_temporary_files(tmp_path):
+    target = tmp_path / "a" / "file.txt"
+    atomic_write_text(target, "hello")
+    atomic_write_text(target, "again")
+    assert target.read_text() == "again"
+    assert [p.name for p in target.parent.iterdir()] == ["file.txt"]
+
+
+def test_csv_formats_bools_nan_and_missing_as_documented(tmp_path):
+    path = tmp_path / "t.csv"
+    write_csv(path, ["a", "b", "c", "d"], [{"a": True, "b": float("nan"), "c": 0.25}])
+    assert path.read_text() == "a,b,c,d\n1,,0.25,\n"
+
+
+def test_csv_log_drops_a_partial_line_and_filtered_rows_on_reopen(tmp_path):
+    path = tmp_path / "steps.csv"
+    with CsvLog(path, ["episode", "step"]) as log:
+        for episode in range(3):
+            log.write({"episode": episode, "step": 0})
+    with open(path, "a") as handle:
+        handle.write("3,")  # a killed writer's partial line
+    with CsvLog(path, ["episode", "step"], keep=lambda r: int(r["episode"]) < 2) as log:
+        log.write({"episode": 2, "step": 0})
+    assert [(r["episode"], r["step"]) for r in read_csv(path)] == [("0", "0"), ("1", "0"), ("2", "0")]
+
+
+def test_csv_log_refuses_a_file_with_other_columns(tmp_path):
+    path = tmp_path / "x.csv"
+    write_csv(path, ["other"], [])
+    with pytest.raises(ValueError, match="unexpected columns"):
+        CsvLog(path, ["episode"])
+
+
+def test_load_checkpoint_refuses_missing_and_foreign_files(tmp_path):
+    with pytest.raises(CheckpointError, match="not found"):
+        load_checkpoint(tmp_path / "none.pt")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        load_checkpoint(junk)
+    import torch
+
+    other = tmp_path / "other.pt"
+    torch.save({"weights": 1}, other)
+    with pytest.raises(CheckpointError, match="not a gsctl checkpoint"):
+        load_checkpoint(other)
