@@ -104,7 +104,9 @@ def slide_direction(action: Action, rotations: int) -> tuple[float, float]:
     return sign * dx, sign * dy
 
 
-def changed_area_m2(before: np.ndarray, after: np.ndarray, ws: WorkspaceConfig, threshold_m: float) -> float:
+def changed_area_m2(
+    before: np.ndarray, after: np.ndarray, ws: WorkspaceConfig, threshold_m: float
+) -> float:
     """Area whose height changed by more than `threshold_m` between two (H, W) heightmaps, m^2."""
     changed = np.abs(after.astype(np.float32) - before.astype(np.float32)) > threshold_m
     return float(changed.sum()) * ws.pixel_size**2

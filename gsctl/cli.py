@@ -10,7 +10,7 @@ import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from datetime import datetime
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -39,31 +39,31 @@ DEFAULT_CHECKPOINT = PACKAGE_ROOT / "checkpoints" / "gs-lite.pt"
 """The shipped lite G&S policy, used when --checkpoint is not given."""
 
 
-class PresetName(str, Enum):
+class PresetName(StrEnum):
     paper = "paper"
     lite = "lite"
     smoke = "smoke"
 
 
-class Method(str, Enum):
+class Method(StrEnum):
     gs = "gs"
     baseline = "baseline"
 
 
-class Density(str, Enum):
+class Density(StrEnum):
     min = "min"
     medium = "medium"
     max = "max"
     complicated = "complicated"
 
 
-class PolicyName(str, Enum):
+class PolicyName(StrEnum):
     learned = "learned"
     heuristic = "heuristic"
     random = "random"
 
 
-class ExportFormat(str, Enum):
+class ExportFormat(StrEnum):
     torchscript = "torchscript"
     onnx = "onnx"
 
@@ -71,6 +71,7 @@ class ExportFormat(str, Enum):
 def _user_errors() -> tuple[type[BaseException], ...]:
     """Exceptions that mean bad input or a refused file: one line, exit 1."""
     from gsctl.evaluation import EvaluationError
+    from gsctl.model.backbones import PretrainedError
     from gsctl.results import CheckpointError
     from gsctl.scenarios import ScenarioError
     from gsctl.training import TrainingError
@@ -81,18 +82,12 @@ def _user_errors() -> tuple[type[BaseException], ...]:
         EvaluationError,
         ScenarioError,
         TrainingError,
+        PretrainedError,
     ]
-    try:
-        from gsctl.model.backbones import PretrainedError
+    from gsctl.compare import CompareError
+    from gsctl.export import ExportError
 
-        errors.append(PretrainedError)
-    except ImportError:
-        pass
-    for module, name in (("gsctl.export", "ExportError"), ("gsctl.compare", "CompareError")):
-        try:
-            errors.append(getattr(__import__(module, fromlist=[name]), name))
-        except (ImportError, AttributeError):
-            pass
+    errors += [CompareError, ExportError]
     return tuple(errors)
 
 
@@ -152,7 +147,9 @@ def train(
     episodes: Annotated[
         int | None, typer.Option(min=1, help="Training episodes (preset's default).")
     ] = None,
-    objects: Annotated[int | None, typer.Option(min=1, help="Objects per training clutter.")] = None,
+    objects: Annotated[
+        int | None, typer.Option(min=1, help="Objects per training clutter.")
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the whole run.")] = 0,
     no_slide_rewards: Annotated[
         bool, typer.Option("--no-slide-rewards", help="Slides earn 0 (ablation).")
@@ -287,7 +284,11 @@ def _policy_spec(
         if not path.is_file():
             raise CheckpointError(
                 f"--checkpoint: {path} not found"
-                + (" (no shipped policy yet; train one with gsctl train)" if checkpoint is None else "")
+                + (
+                    " (no shipped policy yet; train one with gsctl train)"
+                    if checkpoint is None
+                    else ""
+                )
             )
         config, _ = load_learned(str(path), "cpu")
         spec_device = "cpu" if device == "auto" else device
@@ -442,7 +443,9 @@ def eval_command(
         categories = densities + (["scenario"] if files else [])
         folder = out or Path("results") / f"eval-{policy.value}-{_stamp()}"
         hook, finish = _visual_hook(record, heatmaps)
-        _run_evaluation(spec, jobs, categories, folder, workers if hook is None else 1, hook, "eval")
+        _run_evaluation(
+            spec, jobs, categories, folder, workers if hook is None else 1, hook, "eval"
+        )
         finish()
 
 
@@ -626,4 +629,3 @@ def scenario_show(
         config = preset(preset_name.value)
         render_scenario(file, out, config.workspace, config.sim)
         console.print(f"wrote {out}")
-

@@ -66,7 +66,7 @@ class SimConfig:
     solver_iterations: int = 50
     """PyBullet constraint-solver iterations per step."""
     feed: str = "drop"
-    """How a clutter enters: 'drop' spawns it above the workspace, 'belt' above the belt upstream."""
+    """How a clutter enters: 'drop' spawns it over the workspace, 'belt' upstream on the belt."""
     belt_speed: float = 0.15
     """Conveyor surface speed while feeding, m/s."""
     drop_height: float = 0.12
@@ -76,7 +76,7 @@ class SimConfig:
     joint_speed_scale: float = 0.5
     """Fraction of the UR5's rated joint speeds used for motions."""
     teleport_free_space: bool = True
-    """Skip physics for arm moves along planner-verified collision-free paths (contact phases stay simulated)."""
+    """Skip physics for arm moves along planner-verified free paths (contacts stay simulated)."""
     grasp_depth: float = 0.02
     """How far below the surface height at p the fingertips go for a grasp, metres."""
     min_grasp_height: float = 0.008
@@ -89,6 +89,12 @@ class SimConfig:
     """Height above the target of the pre-grasp / pre-slide pose, metres."""
     gripper_force: float = 20.0
     """Finger closing force, newtons."""
+    gripper_speed: float = 0.11
+    """Rate of change of the gripper opening while it opens or closes, m/s (RG2: up to 0.127)."""
+    finger_friction: float = 0.9
+    """Lateral friction coefficient of the finger pads (friction anchors on)."""
+    linear_speed: float = 0.1
+    """Tool-point speed of straight-line moves (descend, lift, slide), m/s."""
     max_push_force: float = 60.0
     """A slide stops early when the contact force exceeds this, newtons."""
     planning_time: float = 1.0
@@ -109,11 +115,11 @@ class SimConfig:
     """Height above the belt where the orthographic sensor's vertical rays start, metres."""
     perspective_eye: tuple[float, float, float] = (0.55, 0.0, 0.55)
     """Perspective camera position in the workspace frame (beyond +x, facing the robot), metres."""
-    perspective_target: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    """Workspace-frame point the perspective camera looks at, metres."""
-    perspective_fov_deg: float = 42.0
-    """Vertical field of view of the perspective camera, degrees."""
-    perspective_resolution: tuple[int, int] = (320, 240)
+    perspective_target: tuple[float, float, float] = (0.045, 0.0, 0.0)
+    """Workspace-frame point the perspective camera looks at (centres the workspace), metres."""
+    perspective_fov_deg: float = 32.0
+    """Vertical field of view of the perspective camera, degrees (the workspace just fits)."""
+    perspective_resolution: tuple[int, int] = (256, 192)
     """Perspective sensor image (width, height), pixels."""
     camera_near: float = 0.05
     """Near clipping plane of the cameras, metres."""
@@ -123,7 +129,7 @@ class SimConfig:
     """A perspective point overrides a pixel's ray height and colour only when higher by this, m."""
     drop_spacing: float = 0.01
     """Vertical gap between a dropped clutter object and those stacked below it, metres."""
-    clutter_region: float = 0.5
+    clutter_region: float = 0.7
     """Random clutter positions lie within this fraction of the workspace half-side."""
     scenario_penetration_tol: float = 0.001
     """Largest initial interpenetration of two scenario objects a check accepts, metres."""
@@ -161,6 +167,10 @@ class SimConfig:
     """A descent onto the target stops (collision) when the finger contact force exceeds this, N."""
     surface_window: float = 0.006
     """Radius of the heightmap window whose maximum is the surface height at p, metres."""
+    contact_clearance: float = 0.01
+    """A descent is simulated from this far above its lowest collision-free pose, metres."""
+    retreat_height: float = 0.03
+    """Simulated lift after a slide before the free-space move home, metres."""
 
     def action_cap(self, objects: int) -> int:
         """The episode's action cap for a clutter of `objects`."""
@@ -206,7 +216,7 @@ class ModelConfig:
     height_std: float = 0.03
     """Standard deviation heights are divided by, metres."""
     bf16: bool = False
-    """bf16 autocast for CPU decisions (only where measured to keep Q within tolerance)."""
+    """bf16 autocast for decisions; off: on lite it moved Q by 0.5, the argmax on 6 of 20 maps."""
     channels_last: bool = True
     """Run the FCNs in channels-last memory format (measured faster on CPU convolutions)."""
 
@@ -251,6 +261,8 @@ class TrainConfig:
     """Use a target network for the bootstrap term (double DQN)."""
     target_sync: int = 200
     """Iterations between target-network syncs when double_q is on."""
+    reuse_target_maps: bool = True
+    """Act on the Q maps made for the last update's target (one step old, as VPG): a pass fewer."""
     slide_rewards: bool = True
     """Slides that change the scene earn RewardConfig.slide_changed; False is the ablation."""
     pretrained: str = ""
@@ -366,7 +378,14 @@ def lite() -> Config:
         - 8 rotations (45 degrees) instead of 16, as in the paper's own 8-rotation
           experiment; a parallel-jaw grasp is symmetric under 180 degrees, so grasp
           yaw still has 4 distinct settings plus the slides' 8 directions;
-        - small DenseNet-style trunks (`dense_lite`) instead of DenseNet-121;
+        - small DenseNet-style trunks (`dense_lite`, growth 16, output stride 8, 149k
+          parameters each) instead of DenseNet-121: measured with 2 threads on a busy
+          machine (medians of 5 runs), one decision (3 FCNs x 8 rotations) takes about
+          115 ms, and batching the rotations is about 1.7x faster than VPG's per-rotation
+          loop;
+        - no memory-efficient recomputation: a lite training step saves about 22 MB of
+          activations (16 MB with it), and recomputing made the step about 35% slower
+          (46 vs 33 ms);
         - fewer episodes (600), with epsilon decaying over them;
         - lr 1e-3 instead of 1e-2: the small batch-norm trunks trained from scratch
           diverge at 1e-2 with one-sample updates.
@@ -376,19 +395,24 @@ def lite() -> Config:
         base,
         preset="lite",
         workspace=replace(base.workspace, pixels=112),
-        model=replace(base.model, backbone="dense_lite", rotations=8, width=16),
+        model=replace(
+            base.model, backbone="dense_lite", rotations=8, width=16, memory_efficient=False
+        ),
         train=replace(base.train, episodes=600, epsilon_decay_episodes=600, lr=1e-3),
     )
 
 
 def smoke() -> Config:
-    """Tiny configuration for tests and CI: coarse grid, 4 rotations, tiny trunks, 3 objects."""
+    """Tiny configuration for tests and CI: coarse grid, 4 rotations, tiny trunks, 3 objects,
+    episodes of at most 4 actions, straight-line planning."""
     base = lite()
     return replace(
         base,
         preset="smoke",
         workspace=replace(base.workspace, pixels=32),
-        sim=replace(base.sim, planner="straight", settle_steps=120, planning_time=0.2),
+        sim=replace(
+            base.sim, planner="straight", settle_steps=120, planning_time=0.2, max_actions=4
+        ),
         model=replace(base.model, backbone="dense_lite", rotations=4, width=4, head_channels=8),
         train=replace(
             base.train,

@@ -49,7 +49,7 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 
 def atomic_write_with(path: Path, writer: Callable[[Path], None]) -> None:
-    """Let `writer(tmp_path)` produce a file (e.g. cv2.imwrite, torch.save), then rename it to `path`.
+    """Let `writer(tmp_path)` produce a file (cv2.imwrite, torch.save), then rename it to `path`.
 
     The temporary name keeps the target's suffix so writers that pick a format
     from the extension (OpenCV) still do.

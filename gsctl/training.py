@@ -248,8 +248,8 @@ class Trainer:
             if replay.get("episode") != data["progress"]["episode"]:
                 raise CheckpointError(f"{replay_path}: does not match {latest}")
             learner_state["replay"] = replay["replay"]
+        learner_state["network"] = data["model"]
         try:
-            self.learner.qnet.load_state_dict(data["model"])
             self.learner.load_state_dict(learner_state)
         except (RuntimeError, KeyError, ValueError) as exc:
             raise CheckpointError(f"{latest}: does not fit this run's network ({exc})") from None
@@ -271,6 +271,7 @@ class Trainer:
         }
         learner_state = self.learner.state_dict()
         replay = learner_state.pop("replay", None)
+        learner_state.pop("network", None)  # stored once, as the checkpoint's "model"
         payload = checkpoint_payload(
             self.config, self.learner.qnet.state_dict(), learner_state, progress
         )
@@ -318,7 +319,8 @@ class Trainer:
                 done=bool(terminated),
                 success=outcome.placed if action.kind == 0 else outcome.changed,
             )
-            loss = float(self.learner.update(transition))
+            progress = self.episode / max(1, cfg.train.episodes)
+            loss = float(self.learner.update(transition, progress))
             losses.append(loss)
             self.steps_log.write(
                 {

@@ -36,18 +36,23 @@ def test_unknown_backbone_is_one_clear_line(tmp_path):
 def test_missing_pretrained_file_is_one_clear_line(tmp_path):
     missing = tmp_path / "nothing.pth"
     result = runner.invoke(
-        app, ["train", "--preset", "smoke", "--pretrained", str(missing), "--run-dir", str(tmp_path)]
+        app,
+        ["train", "--preset", "smoke", "--pretrained", str(missing), "--run-dir", str(tmp_path)],
     )
     _one_line_error(result, "--pretrained", "nothing.pth")
 
 
 def test_resume_of_empty_or_foreign_folder_is_refused(tmp_path):
-    result = runner.invoke(app, ["train", "--preset", "smoke", "--resume", "--run-dir", str(tmp_path)])
+    result = runner.invoke(
+        app, ["train", "--preset", "smoke", "--resume", "--run-dir", str(tmp_path)]
+    )
     _one_line_error(result, str(tmp_path), "nothing to resume")
     (tmp_path / "config.json").write_text('{"flavour": "vanilla"}')
     (tmp_path / "checkpoints").mkdir()
     (tmp_path / "checkpoints" / "latest.pt").write_bytes(b"x")
-    result = runner.invoke(app, ["train", "--preset", "smoke", "--resume", "--run-dir", str(tmp_path)])
+    result = runner.invoke(
+        app, ["train", "--preset", "smoke", "--resume", "--run-dir", str(tmp_path)]
+    )
     _one_line_error(result, "config.json")
 
 
@@ -77,7 +82,9 @@ def test_bad_scenario_file_is_refused_by_name(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "x"\n[[objects]]\nshape = "sphere"\nposition = [0, 0]\n')
     out = tmp_path / "o"
-    result = runner.invoke(app, ["eval", "--policy", "random", "--scenario", str(bad), "--out", str(out)])
+    result = runner.invoke(
+        app, ["eval", "--policy", "random", "--scenario", str(bad), "--out", str(out)]
+    )
     _one_line_error(result, "bad.toml", "sphere")
     assert not out.exists()
     result = runner.invoke(app, ["scenario", "check", str(bad)])

@@ -35,7 +35,11 @@ def test_csv_log_drops_a_partial_line_and_filtered_rows_on_reopen(tmp_path):
         handle.write("3,")  # a killed writer's partial line
     with CsvLog(path, ["episode", "step"], keep=lambda r: int(r["episode"]) < 2) as log:
         log.write({"episode": 2, "step": 0})
-    assert [(r["episode"], r["step"]) for r in read_csv(path)] == [("0", "0"), ("1", "0"), ("2", "0")]
+    assert [(r["episode"], r["step"]) for r in read_csv(path)] == [
+        ("0", "0"),
+        ("1", "0"),
+        ("2", "0"),
+    ]
 
 
 def test_csv_log_refuses_a_file_with_other_columns(tmp_path):

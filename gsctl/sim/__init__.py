@@ -1,1 +1,4 @@
-"""PyBullet work cell: UR5, gripper, belt, basket, shapes, sensors, planner, primitives, env (no torch)."""
+"""PyBullet work cell: UR5, gripper, belt, basket, shapes, sensors, planner, primitives, env.
+
+Nothing here imports torch.
+"""

@@ -1,0 +1,5 @@
+"""`python -m gsctl` runs the command line."""
+
+from gsctl.cli import app
+
+app()

@@ -1,0 +1,307 @@
+"""Grasp & Slide deep Q-learning (the paper's section 3.2).
+
+One learning step (`GSLearner.update`), the textbook DQN update made pixel-wise:
+    1. draw k = `replay_batch` past transitions from the prioritized replay
+       (importance weights w_j; the new transition has weight 1);
+    2. the batch is the new transition followed by the k replayed ones;
+    3. targets from the current network (or, with double_q, the target network
+       evaluating the online network's argmax):
+       y = r + gamma * max over all 3 x R maps of Q(s'), and y = r when s' is terminal;
+    4. Q(s, a) is the executed FCN's value at the executed rotation and pixel
+       (`qnet.q_at`); the loss is the Huber loss at that pixel only, so no
+       gradient reaches the other pixels or the other two FCNs;
+    5. one SGD step (momentum, weight decay) on the mean of w_j * loss_j;
+    6. replayed priorities become |y - Q| (measured before the step, as in
+       Schaul et al.), and the new transition enters the memory with its own
+       |y - Q| as priority: it was just trained on, so its error is known.
+Sampling before adding keeps the new transition from being drawn as its own
+replay partner.
+
+The network is in eval mode (batch-norm running statistics) whenever it is
+evaluated for acting or for targets, and in train mode for the update.
+
+With `TrainConfig.reuse_target_maps`, the Q maps of the new state s' computed for
+the target are kept, and the next decision, when it is asked for that very state,
+reuses them instead of a fresh forward pass: it acts on weights one SGD step old,
+as VPG does, and a training step costs one full forward pass fewer.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from gsctl.agents.policy import Decision, Observation, epsilon_greedy
+from gsctl.agents.replay import PrioritizedReplay, Transition, beta_at
+from gsctl.config import Config
+
+REPLAY_STREAM = 1
+"""Stream id that separates the replay memory's random numbers from the run's other streams."""
+
+
+def _stream_seed(seed: int, stream: int) -> int:
+    return int(np.random.SeedSequence([seed, stream]).generate_state(1)[0])
+
+
+class PixelwiseLearner:
+    """Shared machinery of the pixel-wise learners: acting, replay, one SGD update, state.
+
+    Subclasses define what the executed pixel is trained toward (`_targets`), the
+    per-sample loss (`_losses`), the replay priority error (`_errors`) and how raw
+    network outputs read as values (`_values`).
+
+    Args:
+        qnet: The Q-network (three FCNs x R rotations; see gsctl.model.qnet).
+        config: The run's configuration (reads `train` and `rewards`).
+        device: Where the network lives.
+    """
+
+    method = ""
+    """The TrainConfig.method this learner implements (checked on load)."""
+
+    def __init__(self, qnet: nn.Module, config: Config, device: torch.device | str) -> None:
+        self.config = config
+        self.device = torch.device(device)
+        self.qnet = qnet.to(self.device)
+        train = config.train
+        self.optimizer = torch.optim.SGD(
+            self.qnet.parameters(),
+            lr=train.lr,
+            momentum=train.momentum,
+            weight_decay=train.weight_decay,
+        )
+        self.replay = PrioritizedReplay(
+            train.replay_capacity,
+            train.replay_alpha,
+            train.replay_eps,
+            seed=_stream_seed(train.seed, REPLAY_STREAM),
+        )
+        self.iteration = 0
+        """Number of updates done."""
+        self.progress = 0.0
+        """Training progress in [0, 1] (anneals the importance-sampling beta to 1)."""
+        self._kept: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def q_maps(self, obs: Observation) -> np.ndarray:
+        """(3, R, H, W) float32 values of every action for one observation (eval mode)."""
+        return self._values(self._raw_maps(self.qnet, obs["color"], obs["height"]))
+
+    def act(self, obs: Observation, epsilon: float, rng: np.random.Generator) -> Decision:
+        """Epsilon-greedy decision over all 3 x R maps (gsctl.agents.policy).
+
+        Reuses the maps the last update computed for this very state when
+        `reuse_target_maps` is on (see the module docstring).
+        """
+        kept, self._kept = self._kept, None
+        if (
+            kept is not None
+            and np.array_equal(kept[0], obs["color"])
+            and np.array_equal(kept[1], obs["height"])
+        ):
+            return epsilon_greedy(self._values(kept[2]), epsilon, rng)
+        return epsilon_greedy(self.q_maps(obs), epsilon, rng)
+
+    def update(self, transition: Transition, progress: float | None = None) -> float:
+        """Train on the new transition plus k replayed ones; store the new one.
+
+        Args:
+            transition: The step just taken.
+            progress: Training progress in [0, 1] (e.g. episode / episodes); anneals
+                beta from `replay_beta_start` to 1. None keeps the last value given.
+
+        Returns:
+            The optimised loss: mean over the batch of weight x per-sample loss.
+        """
+        train = self.config.train
+        if progress is not None:
+            self.progress = float(progress)
+        indices, replayed, weights = self.replay.sample(
+            train.replay_batch, beta_at(self.progress, train.replay_beta_start)
+        )
+        batch = [transition, *replayed]
+        self._kept = None
+        targets = torch.as_tensor(self._targets(batch), dtype=torch.float32, device=self.device)
+        sample_weights = torch.as_tensor(
+            np.concatenate([[1.0], weights]), dtype=torch.float32, device=self.device
+        )
+
+        self.qnet.train()
+        color_n, height_n = self.qnet.preprocess(
+            np.stack([t.color for t in batch]), np.stack([t.height for t in batch])
+        )
+        actions = [t.action for t in batch]
+        kinds, rotations, rows, cols = (
+            torch.tensor([getattr(a, name) for a in actions], dtype=torch.long, device=self.device)
+            for name in ("kind", "rotation", "row", "col")
+        )
+        maps = self.qnet.q_at(color_n, height_n, kinds, rotations)
+        predicted = maps[torch.arange(len(batch), device=self.device), rows, cols]
+        loss = (sample_weights * self._losses(predicted, targets)).mean()
+
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+
+        errors = self._errors(predicted.detach(), targets)
+        self.replay.update_priorities(indices, errors[1:])
+        self.replay.add(transition, priority=float(errors[0]))
+        self.iteration += 1
+        self._after_step()
+        return float(loss.detach())
+
+    def target(self, reward: float, next_obs: Observation, done: bool) -> float:
+        """The value the executed pixel is trained toward."""
+        raise NotImplementedError
+
+    def state_dict(self) -> dict[str, Any]:
+        """Network, optimizer, replay (with its RNG), iteration and progress.
+
+        Network and optimizer tensors are references, as torch's own state_dicts
+        are: save or copy them before training on.
+        """
+        return {
+            "method": self.method,
+            "network": self.qnet.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "replay": self.replay.state_dict(),
+            "iteration": self.iteration,
+            "progress": self.progress,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore from `state_dict` output (of a learner of the same method).
+
+        A state without "replay" keeps the current memory (a checkpoint saved without it).
+        """
+        if state.get("method") != self.method:
+            raise ValueError(
+                f"checkpoint holds a {state.get('method')!r} learner, not {self.method!r}"
+            )
+        self.qnet.load_state_dict(state["network"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        if state.get("replay") is not None:
+            self.replay.load_state_dict(state["replay"])
+        self.iteration = int(state["iteration"])
+        self.progress = float(state["progress"])
+        self._kept = None
+
+    def _raw_maps(self, net: nn.Module, color: np.ndarray, height: np.ndarray) -> np.ndarray:
+        """(3, R, H, W) raw outputs of `net` for one heightmap, in eval mode."""
+        net.eval()
+        # Replayed states are read-only views of the memory, which torch refuses to wrap.
+        color = np.asarray(color)
+        color = color if color.flags.writeable else color.copy()
+        with torch.no_grad():
+            return np.asarray(net.q_maps(color, height), dtype=np.float32)
+
+    def _values(self, maps: np.ndarray) -> np.ndarray:
+        return maps
+
+    def _targets(self, batch: list[Transition]) -> np.ndarray:
+        raise NotImplementedError
+
+    def _losses(self, predicted: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def _errors(self, predicted: torch.Tensor, targets: torch.Tensor) -> np.ndarray:
+        raise NotImplementedError
+
+    def _after_step(self) -> None:
+        """Hook run after every update (target-network sync)."""
+
+
+class GSLearner(PixelwiseLearner):
+    """The paper's learner: pixel-wise deep Q-learning with a Huber loss.
+
+    Reads `config.train` (gamma, lr, momentum, weight_decay, huber_delta, replay_*,
+    double_q, target_sync). With double_q a target network, synced every
+    `target_sync` updates, evaluates the online network's argmax in the target.
+
+    Args:
+        qnet: The Q-network.
+        config: The run's configuration.
+        device: Where the network lives.
+    """
+
+    method = "gs"
+
+    def __init__(self, qnet: nn.Module, config: Config, device: torch.device | str) -> None:
+        super().__init__(qnet, config, device)
+        self.target_net: nn.Module | None = None
+        if config.train.double_q:
+            self.target_net = copy.deepcopy(self.qnet)
+            self.target_net.requires_grad_(False)
+            self.target_net.eval()
+
+    def target(self, reward: float, next_obs: Observation, done: bool) -> float:
+        """y = r + gamma * max over all 3 x R maps of Q(s'); y = r when s' is terminal.
+
+        With double_q the future term is the target network's value at the online
+        network's argmax.
+        """
+        if done:
+            return float(reward)
+        return float(reward) + self.config.train.gamma * self._future(
+            next_obs["color"], next_obs["height"]
+        )
+
+    def sync_target(self) -> None:
+        """Copy the online network into the target network (double_q only)."""
+        if self.target_net is not None:
+            self.target_net.load_state_dict(self.qnet.state_dict())
+
+    def state_dict(self) -> dict[str, Any]:
+        """The base state plus the target network (None without double_q)."""
+        state = super().state_dict()
+        state["target_network"] = None if self.target_net is None else self.target_net.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore; a checkpoint without a target network syncs it from the network."""
+        super().load_state_dict(state)
+        if self.target_net is not None:
+            if state.get("target_network") is None:
+                self.sync_target()
+            else:
+                self.target_net.load_state_dict(state["target_network"])
+
+    def _future(self, color: np.ndarray, height: np.ndarray, keep: bool = False) -> float:
+        """max_a Q(s', a) (double_q: the target network at the online argmax).
+
+        With `keep`, the online maps are kept for the next decision on s'.
+        """
+        online = self._raw_maps(self.qnet, color, height)
+        if keep and self.config.train.reuse_target_maps:
+            self._kept = (color, height, online)
+        if self.target_net is None:
+            return float(online.max())
+        best = int(np.argmax(online))
+        return float(self._raw_maps(self.target_net, color, height).reshape(-1)[best])
+
+    def _targets(self, batch: list[Transition]) -> np.ndarray:
+        gamma = self.config.train.gamma
+        targets = [
+            t.reward
+            if t.done
+            else t.reward + gamma * self._future(t.next_color, t.next_height, i == 0)
+            for i, t in enumerate(batch)
+        ]
+        return np.array(targets, dtype=np.float32)
+
+    def _losses(self, predicted: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        return F.huber_loss(
+            predicted, targets, reduction="none", delta=self.config.train.huber_delta
+        )
+
+    def _errors(self, predicted: torch.Tensor, targets: torch.Tensor) -> np.ndarray:
+        return (targets - predicted).abs().cpu().numpy()
+
+    def _after_step(self) -> None:
+        sync = self.config.train.target_sync
+        if self.target_net is not None and sync > 0 and self.iteration % sync == 0:
+            self.sync_target()

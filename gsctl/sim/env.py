@@ -1,0 +1,211 @@
+"""GraspSlideEnv: the work cell as a gymnasium environment.
+
+Observation: {"color": (H, W, 3) uint8, "height": (H, W) float32 metres above the belt}, the
+fused top-down heightmaps of the workspace, H = W = workspace.pixels.
+Action: (kind, rotation, row, col), an `Action` or anything indexable the same way;
+kind 0 grasp, 1 left_slide, 2 right_slide; rotation i of R is yaw i * 360 / R degrees;
+(row, col) is the heightmap pixel p whose 3-D point p' the primitive acts on.
+
+Episode end (DESIGN.md): terminated when no object is left in the workspace; truncated after
+`sim.no_change_limit` consecutive actions that changed nothing, or at `sim.action_cap(N)`
+actions for a clutter of N objects.
+
+Determinism: every reset rebuilds the world after `resetSimulation`, the clutter comes from
+an rng seeded by the reset seed and so do the planner's queries; the same seed and the same
+actions give the same heightmaps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from gsctl.actions import GRASP, Action, Outcome, pixel_to_xy, reward
+from gsctl.config import Config, rotation_yaw_rad
+from gsctl.sim.cell import Cell
+from gsctl.sim.primitives import grasp, slide
+from gsctl.sim.shapes import ObjectSpec
+
+SEED_SPACE = 2**31 - 1
+"""Range of the seeds drawn for unseeded resets."""
+MAX_HEIGHT = 1.0
+"""Upper bound of the height observation space, metres (far above any pile)."""
+KINDS = 3
+"""Number of primitives (grasp, left_slide, right_slide)."""
+
+
+class GraspSlideEnv(gym.Env):
+    """The Grasp & Slide work cell (see module docstring).
+
+    Args:
+        config: full configuration (workspace, sim, rewards, model.rotations, train).
+        seed: seed used when `reset` is called without one.
+    """
+
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, config: Config, seed: int = 0) -> None:
+        super().__init__()
+        self.config = config
+        n = config.workspace.pixels
+        self.rotations = config.model.rotations
+        self.observation_space = spaces.Dict(
+            {
+                "color": spaces.Box(0, 255, shape=(n, n, 3), dtype=np.uint8),
+                "height": spaces.Box(0.0, MAX_HEIGHT, shape=(n, n), dtype=np.float32),
+            }
+        )
+        self.action_space = spaces.MultiDiscrete([KINDS, self.rotations, n, n])
+        self._seed_rng = np.random.default_rng(seed)
+        self.cell = Cell(config.sim, config.workspace, seed)
+        self._objects = 0
+        self._actions = 0
+        self._no_change = 0
+        self._cap = config.sim.action_cap(0)
+
+    # Scenes.
+
+    def _scene(self, rng: np.random.Generator, options: dict[str, Any]) -> list[ObjectSpec]:
+        from gsctl import scenarios
+
+        known = {"scenario", "objects", "density", "specs"}
+        unknown = set(options) - known
+        if unknown:
+            raise ValueError(
+                f"reset options: unknown {sorted(unknown)}; expected one of {sorted(known)}"
+            )
+        ws, sim = self.config.workspace, self.config.sim
+        if "specs" in options:
+            return list(options["specs"])
+        if "scenario" in options:
+            return list(scenarios.load_scenario(Path(options["scenario"]), ws).objects)
+        if options.get("density") == "complicated":
+            files = scenarios.complicated_scenarios()
+            if not files:
+                raise ValueError("density 'complicated': no files in scenarios/complicated/")
+            chosen = files[int(rng.integers(len(files)))]
+            return list(scenarios.load_scenario(chosen, ws).objects)
+        if "density" in options:
+            count = scenarios.density_objects(rng, options["density"])
+        else:
+            count = int(options.get("objects", self.config.train.objects))
+        return scenarios.random_clutter(rng, count, ws, sim)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Start an episode on a new scene.
+
+        Args:
+            seed: scene seed; the same seed gives the same scene. None draws one from the
+                environment's own stream.
+            options: at most one of {"scenario": path}, {"objects": N}, {"density": name}
+                ("min", "medium", "max", "complicated"), {"specs": [ObjectSpec, ...]};
+                default a random clutter of config.train.objects.
+
+        Returns:
+            (observation, info); info has the same keys as `step`'s.
+        """
+        super().reset(seed=seed)
+        if seed is None:
+            seed = int(self._seed_rng.integers(SEED_SPACE))
+        rng = np.random.default_rng(seed)
+        specs = self._scene(rng, dict(options or {}))
+        self.cell.reset(seed)
+        self.cell.load(specs)
+        self.cell.remove_lost()
+        self._objects = len(specs)
+        self._actions = 0
+        self._no_change = 0
+        self._cap = self.config.sim.action_cap(self._objects)
+        color, height = self.cell.observe()
+        info = self._info(Outcome(kind=GRASP), steps=self.cell.physics_steps)
+        return {"color": color, "height": height}, info
+
+    # Actions.
+
+    def _parse(self, action: Action | Sequence[int] | np.ndarray) -> Action:
+        if not isinstance(action, Action):
+            values = [int(v) for v in np.asarray(action).reshape(-1)]
+            if len(values) != len(self.action_space.nvec):
+                raise ValueError(f"action must be (kind, rotation, row, col), got {values}")
+            action = Action(*values)
+        n = self.config.workspace.pixels
+        bounds = (KINDS, self.rotations, n, n)
+        fields = (action.kind, action.rotation, action.row, action.col)
+        if any(not 0 <= v < b for v, b in zip(fields, bounds, strict=True)):
+            raise ValueError(f"action {fields} outside (kind, rotation, row, col) < {bounds}")
+        return action
+
+    def action_point(self, action: Action) -> tuple[np.ndarray, float]:
+        """World point p' (3,) of the action's pixel and its yaw (radians)."""
+        ws = self.config.workspace
+        x, y = pixel_to_xy(action.row, action.col, ws)
+        _, height = self.cell.observe()
+        z = float(height[action.row, action.col])
+        return self.cell.to_world(x, y, z), rotation_yaw_rad(action.rotation, self.rotations)
+
+    def step(
+        self, action: Action | Sequence[int] | np.ndarray
+    ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        """Run one primitive.
+
+        Returns:
+            (observation, reward, terminated, truncated, info). info: grasped, placed,
+            dropped, changed (bools), reason (str), objects (at reset), objects_left,
+            objects_removed (lost outside the workspace this episode), placed_total,
+            sim_seconds and physics_steps (this action), action_cap.
+        """
+        action = self._parse(action)
+        point, yaw = self.action_point(action)
+        steps_before = self.cell.physics_steps
+        if action.kind == GRASP:
+            outcome = grasp(self.cell, point, yaw)
+        else:
+            outcome = slide(self.cell, point, yaw, action.kind)
+        self.cell.remove_lost()
+        color, height = self.cell.observe()
+        self._actions += 1
+        self._no_change = 0 if outcome.changed else self._no_change + 1
+        value = reward(outcome, self.config.rewards, self.config.train.slide_rewards)
+        terminated = not self.cell.objects()
+        truncated = not terminated and (
+            self._no_change >= self.config.sim.no_change_limit or self._actions >= self._cap
+        )
+        info = self._info(outcome, steps=self.cell.physics_steps - steps_before)
+        return {"color": color, "height": height}, value, terminated, truncated, info
+
+    def _info(self, outcome: Outcome, steps: int) -> dict[str, Any]:
+        return {
+            "grasped": outcome.grasped,
+            "placed": outcome.placed,
+            "dropped": outcome.dropped,
+            "changed": outcome.changed,
+            "reason": outcome.reason,
+            "objects": self._objects,
+            "objects_left": len(self.cell.objects()),
+            "objects_removed": self.cell.lost_total,
+            "placed_total": self.cell.placed_total,
+            "sim_seconds": steps * self.config.sim.time_step,
+            "physics_steps": steps,
+            "action_cap": self._cap,
+        }
+
+    # Pictures.
+
+    def render(self) -> np.ndarray:
+        """The perspective camera's view, (h, w, 3) uint8."""
+        return self.render_frame()
+
+    def render_frame(self, width: int = 320, height: int = 240) -> np.ndarray:
+        """Perspective view of the cell for pictures and videos: (height, width, 3) uint8."""
+        return self.cell.sensor.perspective_image(width, height)
+
+    def close(self) -> None:
+        """Release the PyBullet client."""
+        self.cell.close()

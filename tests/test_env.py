@@ -1,0 +1,257 @@
+"""GraspSlideEnv and the work cell: spaces, scenes, determinism, episode end, belt, basket."""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, xy_to_pixel
+from gsctl.config import lite, smoke
+from gsctl.scenarios import complicated_scenarios, load_scenario
+from gsctl.sim.cell import Cell
+from gsctl.sim.env import GraspSlideEnv
+from gsctl.sim.shapes import ObjectSpec
+
+INFO_KEYS = {
+    "grasped",
+    "placed",
+    "dropped",
+    "changed",
+    "reason",
+    "objects",
+    "objects_left",
+    "objects_removed",
+    "placed_total",
+    "sim_seconds",
+    "physics_steps",
+    "action_cap",
+}
+
+
+@pytest.fixture
+def env():
+    e = GraspSlideEnv(smoke(), seed=0)
+    yield e
+    e.close()
+
+
+def _lite_env(**sim) -> GraspSlideEnv:
+    cfg = lite().with_overrides(sim={"planner": "straight", **sim})
+    return GraspSlideEnv(cfg, seed=0)
+
+
+def _pixel(env: GraspSlideEnv, x: float, y: float) -> tuple[int, int]:
+    return xy_to_pixel(x, y, env.config.workspace)
+
+
+def test_spaces_and_observation(env):
+    obs, info = env.reset(seed=3)
+    n = env.config.workspace.pixels
+    assert obs["color"].shape == (n, n, 3) and obs["color"].dtype == np.uint8
+    assert obs["height"].shape == (n, n) and obs["height"].dtype == np.float32
+    assert env.observation_space.contains(obs)
+    assert list(env.action_space.nvec) == [3, env.config.model.rotations, n, n]
+    assert set(info) >= INFO_KEYS
+    assert info["objects"] == env.config.train.objects
+    assert obs["height"].max() > 0.02, "the clutter must show in the heightmap"
+
+
+def _aimed_actions(height: np.ndarray) -> list[Action]:
+    """Three actions aimed at the tallest pixel: a slide from beside it, a grasp, a slide."""
+    row, col = (int(v) for v in np.unravel_index(np.argmax(height), height.shape))
+    n = height.shape[0]
+    return [
+        Action(RIGHT_SLIDE, 0, row, max(0, col - 3)),
+        Action(GRASP, 1, row, col),
+        Action(LEFT_SLIDE, 2, min(n - 1, row + 3), col),
+    ]
+
+
+def test_same_seed_same_scene_and_actions_give_same_heightmaps(env):
+    runs, changes = [], []
+    for _ in range(2):
+        obs, _ = env.reset(seed=7)
+        heights = [obs["height"]]
+        for action in _aimed_actions(obs["height"]):
+            obs, _, _, _, info = env.step(action)
+            heights.append(obs["height"])
+            changes.append(info["changed"])
+        runs.append(heights)
+    assert any(changes), "the actions must move something for the comparison to mean much"
+    for a, b in zip(*runs, strict=True):
+        np.testing.assert_array_equal(a, b)
+    other, _ = env.reset(seed=8)
+    assert not np.array_equal(other["height"], runs[0][0])
+
+
+def test_determinism_with_ompl_at_lite_resolution():
+    env = GraspSlideEnv(lite(), seed=0)
+    try:
+        assert env.config.sim.planner == "ompl"
+        runs = []
+        for _ in range(2):
+            obs, _ = env.reset(seed=11, options={"objects": 6})
+            heights = [obs["height"]]
+            for action in _aimed_actions(obs["height"]):
+                obs, *_ = env.step(action)
+                heights.append(obs["height"])
+            runs.append(heights)
+        for a, b in zip(*runs, strict=True):
+            np.testing.assert_array_equal(a, b)
+    finally:
+        env.close()
+
+
+def test_empty_scene_terminates_with_every_info_key(env):
+    obs, info = env.reset(seed=0, options={"specs": []})
+    assert info["objects"] == 0 and info["objects_left"] == 0
+    assert float(obs["height"].max()) == 0.0
+    obs, value, terminated, truncated, info = env.step(Action(GRASP, 0, 5, 5))
+    assert terminated and not truncated
+    assert value == 0.0
+    assert set(info) >= INFO_KEYS
+    assert isinstance(info["reason"], str)
+    assert info["physics_steps"] > 0 and info["sim_seconds"] > 0.0
+
+
+def test_grasp_step_places_cube_and_clears_workspace():
+    env = _lite_env()
+    try:
+        obs, info = env.reset(seed=0, options={"specs": [ObjectSpec("cube", (0.02, 0.04, 0.0))]})
+        row, col = _pixel(env, 0.02, 0.04)
+        obs, value, terminated, truncated, info = env.step(Action(GRASP, 0, row, col))
+        assert value == 1.0, info["reason"]
+        assert info["grasped"] and info["placed"] and not info["dropped"]
+        assert terminated and info["objects_left"] == 0 and info["placed_total"] == 1
+        assert float(obs["height"].max()) < 0.005
+    finally:
+        env.close()
+
+
+def test_unreachable_pixel_pose_fails_with_reason():
+    env = _lite_env()
+    try:
+        env.reset(seed=0, options={"specs": [ObjectSpec("cube", (0.0, 0.0, 0.0))]})
+        env.cell.robot.ik_tool = lambda *args, **kwargs: None
+        row, col = _pixel(env, 0.0, 0.0)
+        obs, value, terminated, truncated, info = env.step(Action(GRASP, 0, row, col))
+        assert value == 0.0 and not terminated
+        assert "unreachable" in info["reason"]
+        assert info["objects_left"] == 1
+    finally:
+        env.close()
+
+
+def test_no_change_limit_truncates():
+    env = _lite_env(no_change_limit=2)
+    try:
+        env.reset(seed=0, options={"specs": [ObjectSpec("cube", (0.1, 0.1, 0.0))]})
+        row, col = _pixel(env, -0.1, -0.1)
+        *_, terminated, truncated, info = env.step(Action(GRASP, 0, row, col))
+        assert not terminated and not truncated and not info["changed"]
+        *_, terminated, truncated, info = env.step(Action(GRASP, 0, row, col))
+        assert truncated and not terminated
+    finally:
+        env.close()
+
+
+def test_action_cap_truncates():
+    cfg = smoke().with_overrides(sim={"max_actions": 1})
+    capped = GraspSlideEnv(cfg, seed=0)
+    try:
+        _, info = capped.reset(seed=1)
+        assert info["action_cap"] == 1
+        *_, terminated, truncated, _ = capped.step((GRASP, 0, 0, 0))
+        assert truncated or terminated
+    finally:
+        capped.close()
+    uncapped = GraspSlideEnv(cfg.with_overrides(sim={"max_actions": 0}), seed=0)
+    try:
+        _, info = uncapped.reset(seed=1, options={"objects": 12})
+        assert info["action_cap"] == max(30, 3 * 12)
+    finally:
+        uncapped.close()
+
+
+def test_reset_options(env):
+    _, info = env.reset(seed=2, options={"objects": 2})
+    assert info["objects"] == 2
+    _, info = env.reset(seed=2, options={"density": "min"})
+    assert 6 <= info["objects"] <= 10
+    path = complicated_scenarios()[0]
+    _, info = env.reset(seed=2, options={"scenario": str(path)})
+    assert info["objects"] == len(load_scenario(path, env.config.workspace).objects)
+    with pytest.raises(ValueError, match="unknown"):
+        env.reset(seed=2, options={"clutter": 3})
+
+
+def test_malformed_actions_are_refused(env):
+    env.reset(seed=0, options={"specs": []})
+    n = env.config.workspace.pixels
+    with pytest.raises(ValueError):
+        env.step((3, 0, 0, 0))
+    with pytest.raises(ValueError):
+        env.step((GRASP, 0, n, 0))
+    with pytest.raises(ValueError):
+        env.step((GRASP, 0, 0))
+
+
+def test_render_frame(env):
+    env.reset(seed=0)
+    frame = env.render_frame(64, 48)
+    assert frame.shape == (48, 64, 3) and frame.dtype == np.uint8
+
+
+def test_remove_lost_counts_basket_and_floor():
+    cfg = smoke()
+    cell = Cell(cfg.sim, cfg.workspace, 0)
+    try:
+        a, b, c = cell.load([ObjectSpec("cube", (x, 0.0, 0.0)) for x in (-0.1, 0.0, 0.1)])
+        bx, by = cfg.sim.basket_center
+        drop = (bx, by, cfg.sim.basket_floor_z + 0.05)
+        p.resetBasePositionAndOrientation(a, drop, (0, 0, 0, 1), physicsClientId=cell.client)
+        p.resetBasePositionAndOrientation(
+            b, (0.0, 0.8, 0.1), (0, 0, 0, 1), physicsClientId=cell.client
+        )
+        cell.settle()
+        assert cell.in_basket(a) and not cell.in_workspace(b)
+        assert cell.remove_lost() == 2
+        assert cell.placed_total == 1 and cell.lost_total == 1
+        assert cell.objects() == [c]
+    finally:
+        cell.close()
+
+
+def test_belt_feed_carries_objects_in_and_beam_sees_them():
+    cfg = smoke().with_overrides(sim={"feed": "belt"})
+    cell = Cell(cfg.sim, cfg.workspace, 0)
+    try:
+        specs = [ObjectSpec("cube", (0.0, 0.05, 0.0)), ObjectSpec("cylinder", (0.1, -0.05, 0.0))]
+        bodies = cell.load(specs)
+        for body, spec in zip(bodies, specs, strict=True):
+            assert cell.in_workspace(body)
+            xy = cell.to_workspace(cell.object_center(body))[:2]
+            np.testing.assert_allclose(xy, spec.position[:2], atol=0.02)
+        assert not cell.beam_broken()
+        edge = cell.to_world(0.0, -cfg.workspace.half, 0.025)
+        p.resetBasePositionAndOrientation(
+            bodies[0], edge, (0, 0, 0, 1), physicsClientId=cell.client
+        )
+        assert cell.beam_broken()
+    finally:
+        cell.close()
+
+
+def test_belt_feed_stops_when_the_beam_breaks():
+    cfg = smoke().with_overrides(sim={"feed": "belt"})
+    cell = Cell(cfg.sim, cfg.workspace, 0)
+    try:
+        # Its scene pose overhangs the downstream edge, so the beam stops the belt first.
+        (cube,) = cell.load([ObjectSpec("cube", (0.0, -0.21, 0.0))])
+        y = cell.to_workspace(cell.object_center(cube))[1]
+        front = y - 0.025
+        assert -cfg.workspace.half - 0.01 <= front <= -cfg.workspace.half + 0.01
+        assert cell.in_workspace(cube)
+    finally:
+        cell.close()

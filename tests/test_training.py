@@ -1,0 +1,103 @@
+"""Training end to end on the smoke preset: files, resume after SIGKILL, epsilon schedule."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from gsctl.cli import app
+from gsctl.config import smoke
+from gsctl.results import load_checkpoint, read_csv
+from gsctl.training import EPISODE_COLUMNS, STEP_COLUMNS, epsilon_for
+
+runner = CliRunner()
+CONTRACT_STEP_COLUMNS = [
+    *("episode", "step", "action", "rotation", "row", "col", "q_value", "reward"),
+    *("grasped", "placed", "changed", "epsilon", "loss"),
+]
+CONTRACT_EPISODE_COLUMNS = [
+    *("episode", "objects", "placed", "actions", "grasps", "grasp_successes", "slides"),
+    *("slide_changes", "success_rate", "grasp_success", "epsilon", "wall_s"),
+]
+
+
+def test_epsilon_decays_linearly_then_stays():
+    cfg = smoke().with_overrides(train={"epsilon_decay_episodes": 10})
+    assert epsilon_for(cfg, 0) == pytest.approx(0.3)
+    assert epsilon_for(cfg, 5) == pytest.approx(0.2)
+    assert epsilon_for(cfg, 10) == pytest.approx(0.1)
+    assert epsilon_for(cfg, 50) == pytest.approx(0.1)
+
+
+def test_log_columns_keep_the_contract():
+    assert list(STEP_COLUMNS[: len(CONTRACT_STEP_COLUMNS)]) == CONTRACT_STEP_COLUMNS
+    assert list(EPISODE_COLUMNS[: len(CONTRACT_EPISODE_COLUMNS)]) == CONTRACT_EPISODE_COLUMNS
+
+
+def test_smoke_train_writes_every_file(tmp_path):
+    run = tmp_path / "run"
+    result = runner.invoke(
+        app, ["train", "--preset", "smoke", "--episodes", "2", "--run-dir", str(run), "--quiet"]
+    )
+    assert result.exit_code == 0, result.output
+    config = json.loads((run / "config.json").read_text())
+    assert config["preset"] == "smoke" and config["train"]["episodes"] == 2
+    steps = read_csv(run / "steps.csv")
+    episodes = read_csv(run / "episodes.csv")
+    assert [r["episode"] for r in episodes] == ["0", "1"]
+    assert steps and set(CONTRACT_STEP_COLUMNS) <= set(steps[0])
+    assert sum(int(r["actions"]) for r in episodes) == len(steps)
+    for name in ("latest.pt", "episode_00001.pt", "episode_00002.pt"):
+        assert (run / "checkpoints" / name).is_file(), name
+    ckpt = load_checkpoint(run / "checkpoints" / "latest.pt")
+    assert ckpt["progress"]["episode"] == 2
+    assert ckpt["progress"]["iteration"] == len(steps)
+
+
+def _wait_for_episodes(path: Path, count: int, proc: subprocess.Popen, limit_s: float) -> None:
+    deadline = time.monotonic() + limit_s
+    while time.monotonic() < deadline:
+        if path.exists() and len(read_csv(path)) >= count:
+            return
+        if proc.poll() is not None:
+            raise AssertionError(f"training exited early with {proc.returncode}")
+        time.sleep(0.2)
+    raise AssertionError("training did not reach the kill point in time")
+
+
+@pytest.mark.slow
+def test_sigkilled_run_resumes_without_gaps(tmp_path):
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "gsctl", "train", "--preset", "smoke", "--episodes", "5",
+           "--run-dir", str(run), "--quiet"]  # fmt: skip
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _wait_for_episodes(run / "episodes.csv", 2, proc, 240)
+    time.sleep(0.5)  # land inside the next episode
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    saved = load_checkpoint(run / "checkpoints" / "latest.pt")["progress"]
+    done = subprocess.run(
+        [*cmd[:-1], "--resume", "--quiet"], env=env, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr
+    episodes = read_csv(run / "episodes.csv")
+    steps = read_csv(run / "steps.csv")
+    assert [int(r["episode"]) for r in episodes] == list(range(5))
+    keys = [(int(r["episode"]), int(r["step"])) for r in steps]
+    assert len(keys) == len(set(keys)), "duplicated steps"
+    for episode in range(5):
+        mine = sorted(s for e, s in keys if e == episode)
+        assert mine == list(range(len(mine))) and mine, f"gap in episode {episode}"
+        assert len(mine) == int(episodes[episode]["actions"])
+    iterations = [int(r["iteration"]) for r in steps]
+    assert iterations == list(range(1, len(steps) + 1)), "iteration counter did not continue"
+    assert saved["episode"] >= 2
+    eps = [float(r["epsilon"]) for r in episodes]
+    assert eps == sorted(eps, reverse=True)
