@@ -5,6 +5,7 @@ Domain errors become one readable line on stderr and exit code 1 here, and only 
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 from collections.abc import Callable, Iterator
@@ -172,10 +173,18 @@ def train(
     ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="One log line per episode.")] = False,
     gui: Annotated[bool, typer.Option("--gui", help="Open PyBullet's window.")] = False,
+    threads: Annotated[
+        int | None,
+        typer.Option(min=1, help="CPU threads for torch (1 when other jobs share the cores)."),
+    ] = None,
 ) -> None:
     """Train G&S (or the supervised baseline) in the simulated work cell."""
     from gsctl.training import Trainer, TrainingError, TrainingInterrupted, default_run_dir
 
+    if threads is not None:
+        import torch
+
+        torch.set_num_threads(threads)
     with user_errors():
         config = preset(preset_name.value)
         train_over: dict[str, Any] = {"method": method.value, "seed": seed, "device": device}
@@ -240,7 +249,7 @@ def _train_with_progress(trainer: Any, quiet: bool) -> None:
         )
 
     if quiet or not sys.stdout.isatty():
-        trainer.run(lambda report: console.print(line(report), highlight=False))
+        trainer.run(lambda report: console.print(line(report), highlight=False, soft_wrap=True))
         return
     columns = (
         TextColumn("[bold]train"),
@@ -345,6 +354,7 @@ def _run_evaluation(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from gsctl.evaluation import evaluate, write_results
+    from gsctl.results import atomic_write_text
 
     with Progress(
         TextColumn(f"[bold]{title}"),
@@ -357,6 +367,14 @@ def _run_evaluation(
         task = progress.add_task("", total=len(jobs))
         rows = evaluate(spec, jobs, workers, hook, lambda row: progress.advance(task))
     summary = write_results(out, rows, categories)
+    run_info = {
+        "command": "gsctl " + " ".join(sys.argv[1:]),
+        "policy": spec.kind,
+        "checkpoint": spec.checkpoint,
+        "episodes": len(jobs),
+        "seed_of_first_episode": jobs[0].seed if jobs else None,
+    }
+    atomic_write_text(out / "run.json", json.dumps(run_info, indent=2) + "\n")
     console.print(_summary_table(f"{title} ({spec.kind})", summary))
     console.print(f"wrote {out / 'episodes.csv'} and {out / 'summary.csv'}")
 
@@ -596,6 +614,22 @@ def curve(
         )
         write_png(out, image)
         console.print(f"wrote {out}")
+
+
+@app.command()
+def ship(
+    run: Annotated[Path, typer.Argument(help="Training run folder.")],
+    out: Annotated[Path, typer.Option(help="Checkpoint file to write (its card beside it).")],
+    results: Annotated[
+        Path | None, typer.Option(help="Evaluation folder whose summary goes into the card.")
+    ] = None,
+) -> None:
+    """Write a run's weights as a deployable checkpoint with its training card."""
+    from gsctl.training import ship_checkpoint
+
+    with user_errors():
+        card = ship_checkpoint(run, out, results)
+        console.print(f"wrote {out} and {card}")
 
 
 # ------------------------------------------------------------------------- scenarios

@@ -30,6 +30,15 @@ DENSITIES: dict[str, tuple[int, int]] = {"min": (6, 10), "medium": (15, 20), "ma
 
 PRESETS: tuple[str, ...] = ("paper", "lite", "smoke")
 
+FINGER_TRAVEL_M = 0.055
+"""Travel of each RG2-like finger from closed to open, metres (opening 0 to 2 x travel)."""
+FINGER_THICKNESS_M = 0.012
+"""Extent of a finger along the jaw axis, metres."""
+FINGER_WIDTH_M = 0.022
+"""Extent of a finger pad across the jaw axis, metres."""
+GRIPPER_MAX_OPENING_M = 2.0 * FINGER_TRAVEL_M
+"""Full opening between the pads, metres (the RG2's 110 mm)."""
+
 
 class ConfigError(ValueError):
     """A configuration value or file that cannot be used; the message names it."""
@@ -387,8 +396,10 @@ def lite() -> Config:
           activations (16 MB with it), and recomputing made the step about 35% slower
           (46 vs 33 ms);
         - fewer episodes (600), with epsilon decaying over them;
-        - lr 1e-3 instead of 1e-2: the small batch-norm trunks trained from scratch
-          diverge at 1e-2 with one-sample updates.
+        - lr 1e-3 instead of 1e-2, a conservative step for small trunks trained from
+          scratch on batches of 3 samples (not yet tuned against 1e-2);
+        - a replay memory of 2000 transitions (about 60 KB each at 112 px), so that the
+          memory saved beside every episode's checkpoint stays near 120 MB.
     """
     base = paper()
     return replace(
@@ -398,7 +409,9 @@ def lite() -> Config:
         model=replace(
             base.model, backbone="dense_lite", rotations=8, width=16, memory_efficient=False
         ),
-        train=replace(base.train, episodes=600, epsilon_decay_episodes=600, lr=1e-3),
+        train=replace(
+            base.train, episodes=600, epsilon_decay_episodes=600, lr=1e-3, replay_capacity=2000
+        ),
     )
 
 

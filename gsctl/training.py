@@ -396,3 +396,82 @@ class Trainer:
             running_success=float(np.mean(sr)) if sr else float("nan"),
             running_grasp=float(np.mean(gs)) if gs else float("nan"),
         )
+
+
+LAST_EPISODES = 100
+"""Episodes averaged for a training card's final training success figures."""
+
+
+def machine_description() -> dict[str, Any]:
+    """Cores and CPU model of this machine, for training cards and benchmarks."""
+    import os
+    import platform
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cores": os.cpu_count(), "cpu": cpu, "torch_threads": torch.get_num_threads()}
+
+
+def ship_checkpoint(run_dir: Path, out: Path, results: Path | None = None) -> Path:
+    """Write a deployable checkpoint of a run and its training card (`out` with .json).
+
+    The shipped file keeps the config, the weights and the progress counters, but
+    not the optimizer or replay memory (it is for evaluation, not for resuming).
+
+    Args:
+        run_dir: a training run folder.
+        out: the .pt file to write.
+        results: optional evaluation folder (summary.csv and run.json) whose
+            figures go into the card.
+
+    Returns:
+        The card's path.
+    """
+    from gsctl.results import read_csv
+
+    run_dir = Path(run_dir)
+    data = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
+    progress = data["progress"]
+    shipped = {k: data[k] for k in ("format", "version", "config", "model")}
+    shipped["progress"] = {k: progress[k] for k in ("episode", "iteration", "wall_s")}
+    save_torch(shipped, Path(out))
+    rows = read_csv(run_dir / "episodes.csv")[: int(progress["episode"])]
+    last = rows[-LAST_EPISODES:]
+
+    def mean(key: str) -> float | None:
+        values = [float(r[key]) for r in last if r.get(key) not in ("", None)]
+        return float(np.mean(values)) if values else None
+
+    card: dict[str, Any] = {
+        "checkpoint": Path(out).name,
+        "preset": data["config"]["preset"],
+        "method": data["config"]["train"]["method"],
+        "seed": data["config"]["train"]["seed"],
+        "episodes_trained": int(progress["episode"]),
+        "iterations_trained": int(progress["iteration"]),
+        "wall_clock_hours": round(float(progress["wall_s"]) / 3600.0, 3),
+        "machine": machine_description(),
+        "final_training": {
+            "episodes_averaged": len(last),
+            "success_rate": mean("success_rate"),
+            "grasp_success": mean("grasp_success"),
+            "completion": mean("completed"),
+        },
+        "run_dir": str(run_dir),
+        "config": data["config"],
+    }
+    if results is not None:
+        results = Path(results)
+        card["evaluation"] = {
+            "summary": read_csv(results / "summary.csv"),
+            **json.loads((results / "run.json").read_text()),
+        }
+    card_path = Path(out).with_suffix(".json")
+    atomic_write_text(card_path, json.dumps(card, indent=2) + "\n")
+    return card_path

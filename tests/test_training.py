@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 
 from gsctl.cli import app
 from gsctl.config import smoke
+from gsctl.evaluation import load_learned
 from gsctl.results import load_checkpoint, read_csv
 from gsctl.training import EPISODE_COLUMNS, STEP_COLUMNS, epsilon_for
 
@@ -58,6 +59,18 @@ def test_smoke_train_writes_every_file(tmp_path):
     ckpt = load_checkpoint(run / "checkpoints" / "latest.pt")
     assert ckpt["progress"]["episode"] == 2
     assert ckpt["progress"]["iteration"] == len(steps)
+
+    shipped = tmp_path / "ship" / "policy.pt"
+    result = runner.invoke(app, ["ship", str(run), "--out", str(shipped)])
+    assert result.exit_code == 0, result.output
+    card = json.loads(shipped.with_suffix(".json").read_text())
+    assert card["episodes_trained"] == 2 and card["iterations_trained"] == len(steps)
+    assert card["preset"] == "smoke" and card["machine"]["cores"] >= 1
+    config, qnet = load_learned(str(shipped))
+    assert config == smoke().with_overrides(
+        train={"episodes": 2, "epsilon_decay_episodes": 2, "device": "auto"}
+    )
+    assert "learner" not in load_checkpoint(shipped)  # no optimizer or replay in a shipped file
 
 
 def _wait_for_episodes(path: Path, count: int, proc: subprocess.Popen, limit_s: float) -> None:

@@ -14,7 +14,14 @@ import numpy as np
 
 from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, slide_direction
 from gsctl.agents.policy import Decision, Observation
-from gsctl.config import ACTION_NAMES, Config, rotation_yaw_rad
+from gsctl.config import (
+    ACTION_NAMES,
+    FINGER_THICKNESS_M,
+    FINGER_WIDTH_M,
+    GRIPPER_MAX_OPENING_M,
+    Config,
+    rotation_yaw_rad,
+)
 
 OCCUPIED_M = 0.005
 """A pixel higher than this above the belt is occupied by an object, metres."""
@@ -31,15 +38,8 @@ MIN_SEGMENT_M2 = 2.0e-4
 merged into their neighbours or dropped as noise, square metres."""
 TOP_BAND_M = 0.01
 """Pixels within this of a segment's highest point form its top, where it is grasped, metres."""
-GRIPPER_OPENING_M = 0.11
-"""Full opening of the RG2-like parallel-jaw gripper, metres (the simulated gripper's)."""
 GRASP_MARGIN_M = 0.01
 """Room left between the open jaws and the object on each side, metres."""
-FINGER_WIDTH_M = 0.022
-"""Extent of a finger pad across the jaw axis, metres (the simulated gripper's)."""
-FINGER_THICKNESS_M = 0.012
-"""Extent of a finger along the jaw axis outside the full opening, metres (the simulated
-gripper's)."""
 FINGER_CLEARANCE_M = 0.003
 """Anything in a finger's path must lie this far below the fingertips, metres."""
 FINGERTIP_RADIUS_M = 0.012
@@ -279,7 +279,7 @@ class HeuristicPolicy:
         u = np.array([math.cos(theta), math.sin(theta)])
         pr, pc = blob.grasp_pixel
         t = (blob.cols - pc) * u[0] + (blob.rows - pr) * u[1]
-        half_open_px = GRIPPER_OPENING_M / 2.0 / self.pixel_size
+        half_open_px = GRIPPER_MAX_OPENING_M / 2.0 / self.pixel_size
         reach_px = max(float(t.max()), float(-t.min())) + 0.5
         if reach_px > half_open_px - GRASP_MARGIN_M / self.pixel_size:
             return False

@@ -26,7 +26,13 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import pybullet as p
 
-from gsctl.config import SimConfig
+from gsctl.config import (
+    FINGER_THICKNESS_M,
+    FINGER_TRAVEL_M,
+    FINGER_WIDTH_M,
+    GRIPPER_MAX_OPENING_M,
+    SimConfig,
+)
 
 COUPLING_RADIUS = 0.0375
 """Radius of the flange coupling disc, metres."""
@@ -39,15 +45,15 @@ HOUSING_MASS = 0.68
 """Housing mass, kg (the RG2 weighs 0.78 kg in all)."""
 FINGER_LENGTH = 0.08
 """Finger length along the tool axis, from the housing to the fingertip, metres."""
-FINGER_THICKNESS = 0.012
+FINGER_THICKNESS = FINGER_THICKNESS_M
 """Finger thickness along the jaw axis, metres."""
-FINGER_WIDTH = 0.022
+FINGER_WIDTH = FINGER_WIDTH_M
 """Finger (pad) width across the jaw axis, metres."""
 FINGER_MASS = 0.05
 """Mass of one finger, kg."""
-FINGER_TRAVEL = 0.055
+FINGER_TRAVEL = FINGER_TRAVEL_M
 """Stroke of one finger from the tool axis, metres."""
-MAX_OPENING = 2.0 * FINGER_TRAVEL
+MAX_OPENING = GRIPPER_MAX_OPENING_M
 """Largest opening between the pads, metres (the RG2's 110 mm)."""
 TOOL_LENGTH = COUPLING_LENGTH + HOUSING_SIZE[2] + FINGER_LENGTH
 """Distance from the flange to the tool point (fingertip level), metres."""
