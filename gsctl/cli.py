@@ -32,8 +32,10 @@ app = typer.Typer(
 scenario_app = typer.Typer(help="Validate and look at scenario files.", no_args_is_help=True)
 app.add_typer(scenario_app, name="scenario")
 
-console = Console()
-err_console = Console(stderr=True)
+TABLE_WIDTH = 140
+"""Console width when output is not a terminal (logs, pipes), so tables are not squeezed."""
+console = Console(width=None if sys.stdout.isatty() else TABLE_WIDTH)
+err_console = Console(stderr=True, width=None if sys.stderr.isatty() else TABLE_WIDTH)
 
 PACKAGE_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CHECKPOINT = PACKAGE_ROOT / "checkpoints" / "gs-lite.pt"
@@ -387,19 +389,25 @@ def _visual_hook(record: Path | None, heatmaps: Path | None) -> tuple[Any, Any]:
     from gsctl.visualize import VideoRecorder, caption, q_grid, write_png
 
     recorder = VideoRecorder(record) if record is not None else None
+    caption_lines: list[str] = []
+
+    def add_frame() -> None:
+        if recorder is not None:
+            recorder.add(caption(hook.env.render_frame(), caption_lines))
 
     def hook(env, step, obs, decision, policy, reward, info) -> None:  # noqa: ANN001
+        hook.env = env
         if recorder is not None:
-            frame = env.render_frame(480, 360)
             if decision is None:
-                lines = [f"start: {info['objects']} objects"]
+                caption_lines[:] = [f"start: {info['objects']} objects"]
+                env.set_frame_hook(add_frame)
             else:
                 a = decision.action
-                lines = [
+                caption_lines[:] = [
                     f"step {step}: {ACTION_NAMES[a.kind]} rot {a.rotation} at ({a.row}, {a.col})",
                     f"reward {reward:.1f}  {info.get('reason', '')}",
                 ]
-            recorder.add(caption(frame, lines))
+            add_frame()
         q = getattr(policy, "last_q", None)
         if heatmaps is not None and decision is not None and q is not None:
             a = decision.action
@@ -408,6 +416,8 @@ def _visual_hook(record: Path | None, heatmaps: Path | None) -> tuple[Any, Any]:
 
     def finish() -> None:
         if recorder is not None:
+            if hasattr(hook, "env"):
+                hook.env.set_frame_hook(None)
             recorder.close()
 
     return hook, finish
@@ -443,7 +453,7 @@ def eval_command(
     gui: Annotated[bool, typer.Option("--gui", help="Open PyBullet's window.")] = False,
 ) -> None:
     """Evaluate a policy greedily on clutter densities and scenario files."""
-    from gsctl.evaluation import plan_jobs
+    from gsctl.evaluation import EvaluationError, plan_jobs
     from gsctl.scenarios import complicated_scenarios, load_scenario
 
     with user_errors():
@@ -453,6 +463,8 @@ def eval_command(
             densities = ["max"]
         for path in files:
             load_scenario(path)
+        if heatmaps is not None and policy is not PolicyName.learned:
+            raise EvaluationError("--heatmaps: Q maps exist only for --policy learned")
         spec = _policy_spec(policy, checkpoint, preset_name, device, gui, learn)
         complicated = complicated_scenarios() if "complicated" in densities else []
         for path in complicated:

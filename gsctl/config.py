@@ -130,6 +130,14 @@ class SimConfig:
     """Vertical field of view of the perspective camera, degrees (the workspace just fits)."""
     perspective_resolution: tuple[int, int] = (256, 192)
     """Perspective sensor image (width, height), pixels."""
+    overview_eye: tuple[float, float, float] = (0.75, -0.85, 0.75)
+    """Eye of the overview camera of videos (robot, belt and basket in view), workspace frame, m."""
+    overview_target: tuple[float, float, float] = (-0.2, -0.05, 0.0)
+    """Workspace-frame point the overview camera looks at, metres."""
+    overview_fov_deg: float = 55.0
+    """Vertical field of view of the overview camera, degrees."""
+    video_frame_steps: int = 24
+    """Physics steps between video frames while recording (0.1 s of simulated time)."""
     camera_near: float = 0.05
     """Near clipping plane of the cameras, metres."""
     camera_far: float = 2.0

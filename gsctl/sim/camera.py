@@ -289,6 +289,21 @@ class HeightmapSensor:
             color = np.where(wins[:, :, None], p_color, color)
         return color, height
 
+    def overview_image(self, width: int = 480, height: int = 360) -> np.ndarray:
+        """The overview camera's view (robot, belt, basket) for videos: (height, width, 3) uint8."""
+        eye = tuple(self._origin + np.asarray(self.sim.overview_eye))
+        target = tuple(self._origin + np.asarray(self.sim.overview_target))
+        view = p.computeViewMatrix(eye, target, UP_Z, physicsClientId=self.client)
+        proj = p.computeProjectionMatrixFOV(
+            self.sim.overview_fov_deg,
+            width / height,
+            self.sim.camera_near,
+            self.sim.camera_far + 1.0,
+            physicsClientId=self.client,
+        )
+        rgb, _ = self._render(width, height, view, proj, depth=False)
+        return np.ascontiguousarray(rgb)
+
     def perspective_image(self, width: int = 320, height: int = 240) -> np.ndarray:
         """The perspective camera's view of the cell: (height, width, 3) uint8."""
         proj = self._perspective_projection(width, height)

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import pybullet as p
@@ -119,6 +119,8 @@ class Cell:
         self.seed = int(seed)
         self.client = p.connect(p.GUI if sim.gui else p.DIRECT)
         self._closed = False
+        self.frame_hook: Callable[[], None] | None = None
+        """Called every `sim.video_frame_steps` physics steps while a video is recorded."""
         self._build()
 
     # World construction.
@@ -482,6 +484,8 @@ class Cell:
             self._drive_belt(self.sim.belt_speed)
         p.stepSimulation(physicsClientId=self.client)
         self.physics_steps += 1
+        if self.frame_hook is not None and self.physics_steps % self.sim.video_frame_steps == 0:
+            self.frame_hook()
 
     def at_rest(self) -> bool:
         """Whether every object moves slower than `sim.settle_speed`."""

@@ -17,7 +17,7 @@ actions give the same heightmaps.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -202,9 +202,13 @@ class GraspSlideEnv(gym.Env):
         """The perspective camera's view, (h, w, 3) uint8."""
         return self.render_frame()
 
-    def render_frame(self, width: int = 320, height: int = 240) -> np.ndarray:
-        """Perspective view of the cell for pictures and videos: (height, width, 3) uint8."""
-        return self.cell.sensor.perspective_image(width, height)
+    def render_frame(self, width: int = 480, height: int = 360) -> np.ndarray:
+        """Overview of the cell (robot, belt, basket) for videos: (height, width, 3) uint8."""
+        return self.cell.sensor.overview_image(width, height)
+
+    def set_frame_hook(self, hook: Callable[[], None] | None) -> None:
+        """Call `hook()` every `sim.video_frame_steps` simulated physics steps (None: stop)."""
+        self.cell.frame_hook = hook
 
     def close(self) -> None:
         """Release the PyBullet client."""

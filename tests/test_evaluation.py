@@ -1,0 +1,130 @@
+"""gsctl eval / test-clutter: policies, CSV contracts, reproducibility, videos, Q-map pictures."""
+
+import math
+
+import cv2
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from gsctl.cli import app
+from gsctl.config import lite, smoke
+from gsctl.evaluation import (
+    EPISODE_COLUMNS,
+    SUMMARY_COLUMNS,
+    PolicySpec,
+    evaluate,
+    plan_jobs,
+)
+from gsctl.model.qnet import QNetwork
+from gsctl.results import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, read_csv
+
+runner = CliRunner()
+CONTRACT_EPISODE = (
+    "category,scenario,episode,seed,objects,placed,actions,grasps,grasp_successes,"
+    "slides,slide_changes,completed,success_rate,grasp_success,wall_s"
+).split(",")
+CONTRACT_SUMMARY = "category,episodes,success_rate,grasp_success,completion,action_efficiency"
+
+
+def _scenario(tmp_path, name, objects):
+    lines = [f'name = "{name}"', 'description = "test scene"']
+    for shape, x, y in objects:
+        lines += ["[[objects]]", f'shape = "{shape}"', f"position = [{x}, {y}]"]
+    path = tmp_path / f"{name}.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _checkpoint(tmp_path, config):
+    torch.manual_seed(0)
+    qnet = QNetwork(config.model, config.workspace.pixels)
+    path = tmp_path / "policy.pt"
+    torch.save(
+        {
+            "format": CHECKPOINT_FORMAT,
+            "version": CHECKPOINT_VERSION,
+            "config": config.to_dict(),
+            "model": qnet.state_dict(),
+        },
+        path,
+    )
+    return path
+
+
+def test_contract_columns_come_first():
+    assert list(EPISODE_COLUMNS[: len(CONTRACT_EPISODE)]) == CONTRACT_EPISODE
+    assert ",".join(SUMMARY_COLUMNS[:6]) == CONTRACT_SUMMARY
+
+
+def test_heuristic_places_an_isolated_cube_in_one_action(tmp_path):
+    path = _scenario(tmp_path, "lone-cube", [("cube", 0.03, -0.02)])
+    (row,) = evaluate(PolicySpec("heuristic", lite()), plan_jobs([], [path], 1, 5))
+    assert (row["objects"], row["placed"], row["actions"]) == (1, 1, 1)
+    assert row["completed"] and row["success_rate"] == 1.0 and row["end"] == "cleared"
+
+
+@pytest.mark.parametrize("policy", ["random", "heuristic"])
+def test_policies_write_both_csv_files_with_values_in_range(tmp_path, policy):
+    scene = _scenario(
+        tmp_path, "three", [("cube", -0.1, 0.0), ("cylinder", 0.05, 0.08), ("plank", 0.08, -0.1)]
+    )
+    out = tmp_path / "out"
+    result = runner.invoke(
+        app,
+        ["eval", "--policy", policy, "--preset", "smoke", "--scenario", str(scene),
+         "--episodes", "1", "--out", str(out)],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    (row,) = read_csv(out / "episodes.csv")
+    (summary,) = read_csv(out / "summary.csv")
+    assert set(CONTRACT_EPISODE) <= set(row) and set(CONTRACT_SUMMARY.split(",")) <= set(summary)
+    assert int(row["objects"]) == 3 and 1 <= int(row["actions"]) <= 4
+    assert 0 <= int(row["placed"]) <= 3
+    assert 0.0 <= float(row["success_rate"]) <= 1.0
+    assert int(row["grasps"]) + int(row["slides"]) == int(row["actions"])
+    assert summary["category"] == "scenario" and summary["episodes"] == "1"
+
+
+def _without_wall(rows):
+    def same(value):  # NaN (an undefined metric) compares equal to itself here
+        return None if isinstance(value, float) and math.isnan(value) else value
+
+    return [{k: same(v) for k, v in r.items() if k != "wall_s"} for r in rows]
+
+
+@pytest.mark.slow
+def test_same_seed_gives_identical_episodes_with_one_or_two_workers():
+    spec = PolicySpec("random", smoke())
+    jobs = plan_jobs(["min"], [], 2, 11)
+    first = evaluate(spec, jobs, workers=1)
+    again = evaluate(spec, jobs, workers=1)
+    parallel = evaluate(spec, jobs, workers=2)
+    assert _without_wall(first) == _without_wall(again) == _without_wall(parallel)
+    assert first[0]["seed"] != first[1]["seed"]
+    assert not math.isnan(first[0]["success_rate"])
+
+
+def test_record_and_heatmaps_of_a_learned_policy(tmp_path):
+    config = smoke()
+    ckpt = _checkpoint(tmp_path, config)
+    scene = _scenario(tmp_path, "two", [("cube", -0.08, 0.0), ("cuboid", 0.08, 0.05)])
+    video, pictures = tmp_path / "ep.mp4", tmp_path / "maps"
+    result = runner.invoke(
+        app,
+        ["eval", "--checkpoint", str(ckpt), "--scenario", str(scene), "--episodes", "1",
+         "--out", str(tmp_path / "out"), "--record", str(video), "--heatmaps", str(pictures)],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    (row,) = read_csv(tmp_path / "out" / "episodes.csv")
+    assert len(list(pictures.glob("decision_*.png"))) == int(row["actions"])
+    capture = cv2.VideoCapture(str(video))
+    frames = 0
+    while capture.read()[0]:
+        frames += 1
+    assert frames > 1
+
+
+def test_heatmaps_need_a_learned_policy(tmp_path):
+    result = runner.invoke(app, ["eval", "--policy", "random", "--heatmaps", str(tmp_path)])
+    assert result.exit_code == 1 and "--heatmaps" in result.output
