@@ -168,7 +168,8 @@ def load_checkpoint(path: Path, map_location: str = "cpu") -> dict[str, Any]:
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint file not found")
     try:
-        data = torch.load(path, map_location=map_location, weights_only=False)
+        # weights_only: a checkpoint is plain data; never run code from a downloaded file.
+        data = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:  # any unpickling failure means the file is unusable
         raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__})") from None
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:

@@ -1,0 +1,813 @@
+"""`gsctl bench`: decision, learning-step and simulation speed, and what each optimisation buys.
+
+Every timed figure is repeated `repeat` times (after a warm-up) and reported as its median
+under its plain name (e.g. `decision_ms`) with `<name>_min` and `<name>_max` beside it:
+
+    decision_ms              one greedy decision: preprocessing, all FCNs at all rotations
+                             (QNetwork.q_maps, inference mode) and the argmax;
+    train_step_ms            one learner update (training.build_learner, the preset's method):
+                             targets, forward and backward on the new transition plus
+                             `train.replay_batch` replayed ones, SGD step;
+    sim_grasp_s, sim_slide_s one primitive in a BENCH_OBJECTS-object clutter, planning
+                             included: the heuristic policy's grasp, and a slide started
+                             on free belt next to an object and pushing into it;
+    sim_action_s             mean of the grasp and slide medians (min / max over both);
+    sim_reset_s              building and settling the clutter (not part of sim_action_s);
+    sim_realtime_factor      simulated seconds / wall seconds over those actions (free-space
+                             arm motions skipped by `sim.teleport_free_space` count as 0);
+    episode_s                a whole BENCH_OBJECTS-object episode with the preset's (untrained)
+                             network deciding greedily, up to the action cap; `episode_actions`
+                             is the median number of actions it took. At most
+                             EPISODE_REPEAT_CAP episodes (`episode_repeat`).
+
+Ratios (`*_ratio`) compare an optimisation with the plain version on the same inputs in the
+same run; above 1 is better for speed ratios:
+
+    rotation_batching_ratio  per-rotation batch-1 loop time / batched forward time;
+    bf16_ratio               fp32 forward time / bf16-autocast forward time (with
+                             `bf16_q_max_abs_diff`, the largest Q difference it causes, and
+                             `bf16_q_max_rel_diff`, that over the largest |Q|);
+    channels_last_ratio      contiguous forward time / channels-last forward time;
+    memory_efficient_ratio   peak memory that one training step of the paper network adds
+                             with memory-efficient DenseNet layers / without (below 1 saves;
+                             the largest over `repeat` steps), `memory_standard_mb` and
+                             `memory_efficient_mb` the two peaks and
+                             `memory_efficient_speed_ratio` the median step time without /
+                             with (below 1: the recomputation's cost).
+
+Torch uses OMP_NUM_THREADS threads when that is set, else every core this process may use.
+
+The memory step is the paper preset's network (DenseNet-121 trunks) on one executed rotation:
+`q_at` at batch 1 on the padded square of a `memory_input_px` heightmap (the paper's 224,
+64 for the smoke preset), forward with gradients and backward, each setting in its own fresh
+Python process. Only what the step adds over what the process held just before counts: the
+weights, their gradient buffers and one-time caches (filled by one untimed step first) are
+excluded. On CPU the resident-set high-water mark (`VmHWM`, reset through
+/proc/self/clear_refs, or sampled every millisecond where that is refused), with glibc's
+malloc told to return large blocks at once so that freed memory does not hide the peak; on
+CUDA `torch.cuda.max_memory_allocated`.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import gc
+import json
+import math
+import os
+import platform
+import re
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from rich.table import Table
+
+from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, slide_direction
+from gsctl.agents.heuristic import FINGERTIP_RADIUS_M, OCCUPIED_M
+from gsctl.config import Config, ModelConfig, paper
+from gsctl.results import atomic_write_text
+
+BENCH_OBJECTS = 10
+"""Objects in the benchmark clutters (the paper's training N)."""
+BENCH_SEED = 7
+"""Seed of the benchmark scenes, network weights and random actions."""
+WARMUP = 1
+"""Untimed runs before each timed series (lazy initialisation, allocator, kernel caches)."""
+EPISODE_REPEAT_CAP = 3
+"""Most whole episodes timed (each can take up to the action cap, tens of actions)."""
+MEMORY_PAPER_PIXELS = 224
+"""Heightmap side of the memory measurement for the paper and lite presets (the paper's)."""
+MEMORY_SMOKE_PIXELS = 64
+"""Reduced heightmap side of the memory measurement for the smoke preset, pixels."""
+MEMORY_SAMPLE_S = 0.001
+"""Sampling period of the RSS sampler used where the high-water mark cannot be reset, s."""
+MALLOC_MMAP_THRESHOLD = 64 * 1024
+"""glibc malloc serves blocks above this with mmap in the memory child, bytes, so that a
+freed block leaves the resident set at once (a fixed threshold also stops glibc raising it)."""
+MEBIBYTE = 1024 * 1024
+TINY = 1e-12
+"""Guards divisions by a zero magnitude."""
+SLIDE_GAP_M = 0.01
+"""Free belt left between an object and the closed fingertips at the start of a slide, metres."""
+
+SERIES: tuple[tuple[str, str], ...] = (
+    ("decision_ms", "ms"),
+    ("train_step_ms", "ms"),
+    ("sim_grasp_s", "s"),
+    ("sim_slide_s", "s"),
+    ("sim_action_s", "s"),
+    ("sim_reset_s", "s"),
+    ("sim_realtime_factor", "x"),
+    ("episode_s", "s"),
+    ("episode_actions", "actions"),
+    ("rotation_batching_ratio", "x"),
+    ("bf16_ratio", "x"),
+    ("bf16_q_max_abs_diff", "Q"),
+    ("bf16_q_max_rel_diff", "of max |Q|"),
+    ("channels_last_ratio", "x"),
+    ("memory_efficient_ratio", "x"),
+    ("memory_standard_mb", "MiB"),
+    ("memory_efficient_mb", "MiB"),
+    ("memory_efficient_speed_ratio", "x"),
+)
+"""Measured figures in report order, with their units; each has _min and _max companions."""
+SETTINGS: tuple[str, ...] = (
+    "repeat",
+    "episode_repeat",
+    "torch_threads",
+    "pixels",
+    "rotations",
+    "memory_input_px",
+    "memory_padded_px",
+)
+"""Numbers that describe the run rather than measure it."""
+
+
+class BenchError(RuntimeError):
+    """A measurement that could not be made (e.g. a failed memory subprocess)."""
+
+
+# --- small helpers -----------------------------------------------------------------------------
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def timed(
+    fn: Callable[[], Any], repeat: int, warmup: int = WARMUP, sync: Callable[[], None] | None = None
+) -> list[float]:
+    """Wall seconds of `repeat` calls of `fn` after `warmup` untimed ones (perf_counter)."""
+    for _ in range(warmup):
+        fn()
+    if sync is not None:
+        sync()
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        fn()
+        if sync is not None:
+            sync()
+        times.append(time.perf_counter() - start)
+    return times
+
+
+def add_series(results: dict[str, Any], name: str, values: Sequence[float]) -> None:
+    """Store the median of `values` as `name` and their range as `name_min` / `name_max`."""
+    values = [float(v) for v in values]
+    results[name] = statistics.median(values)
+    results[f"{name}_min"] = min(values)
+    results[f"{name}_max"] = max(values)
+
+
+def bench_threads() -> int:
+    """Torch threads for the benchmark: OMP_NUM_THREADS when set, else every available core."""
+    value = os.environ.get("OMP_NUM_THREADS", "")
+    return int(value) if value.isdigit() and int(value) > 0 else available_cores()
+
+
+def available_cores() -> int:
+    """CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def machine_description(device: torch.device) -> str:
+    """One line naming the CPU (and GPU), the core count and the torch build."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+        found = re.search(r"^model name\s*:\s*(.+)$", text, re.MULTILINE)
+        if found:
+            cpu = found.group(1).strip()
+    except OSError:
+        pass
+    line = f"{cpu}, {available_cores()} cores, {platform.system()} {platform.machine()}"
+    if device.type == "cuda":
+        line += f", {torch.cuda.get_device_name(device)}"
+    return f"{line}, torch {torch.__version__}"
+
+
+def random_heightmaps(pixels: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Random colour (pixels, pixels, 3) uint8 and height (pixels, pixels) float32 metres."""
+    from gsctl.export import sample_heightmaps
+
+    return sample_heightmaps(pixels, seed=int(rng.integers(2**31)))
+
+
+# --- peak memory -------------------------------------------------------------------------------
+
+_STATM = Path("/proc/self/statm")
+_STATUS = Path("/proc/self/status")
+_CLEAR_REFS = Path("/proc/self/clear_refs")
+_RESET_HWM = "5"
+"""Writing this to /proc/self/clear_refs resets the process's VmHWM to its current RSS."""
+
+
+def current_rss() -> int:
+    """Resident set size of this process, bytes (Linux)."""
+    resident_pages = int(_STATM.read_text().split()[1])
+    return resident_pages * os.sysconf("SC_PAGE_SIZE")
+
+
+def _status_kib(field: str) -> int:
+    found = re.search(rf"^{field}:\s+(\d+)\s+kB", _STATUS.read_text(), re.MULTILINE)
+    if found is None:
+        raise OSError(f"{_STATUS}: no {field} line")
+    return int(found.group(1))
+
+
+def _reset_high_water_mark() -> bool:
+    try:
+        _CLEAR_REFS.write_text(_RESET_HWM)
+        return True
+    except OSError:
+        return False
+
+
+class _RssSampler(threading.Thread):
+    """Reads the RSS every MEMORY_SAMPLE_S until stopped and keeps the largest value."""
+
+    def __init__(self) -> None:
+        super().__init__(daemon=True)
+        self.peak = current_rss()
+        self._done = threading.Event()
+
+    def run(self) -> None:
+        while not self._done.is_set():
+            self.peak = max(self.peak, current_rss())
+            time.sleep(MEMORY_SAMPLE_S)
+
+    def stop(self) -> int:
+        self._done.set()
+        self.join()
+        return max(self.peak, current_rss())
+
+
+class PeakMemory:
+    """Context manager: how many bytes the block's peak memory rose above its start.
+
+    Args:
+        device: 'cuda' measures torch.cuda.max_memory_allocated; anything else the
+            process's resident set (Linux /proc).
+        method: for the resident set, 'auto' (high-water mark when it can be reset, else
+            sampling), 'hwm' or 'sample'.
+
+    After the block, `.baseline` and `.peak` are absolute bytes and `.added` their difference.
+    """
+
+    def __init__(self, device: str | torch.device = "cpu", method: str = "auto") -> None:
+        self.device = torch.device(device)
+        self.method = method
+        self.baseline = self.peak = self.added = 0
+        self._sampler: _RssSampler | None = None
+
+    def __enter__(self) -> PeakMemory:
+        gc.collect()
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+            torch.cuda.reset_peak_memory_stats(self.device)
+            self.baseline = torch.cuda.memory_allocated(self.device)
+            return self
+        self.baseline = current_rss()
+        use_hwm = self.method in ("auto", "hwm") and _reset_high_water_mark()
+        if self.method == "hwm" and not use_hwm:
+            raise BenchError(f"{_CLEAR_REFS}: the peak-RSS counter cannot be reset here")
+        if not use_hwm:
+            self._sampler = _RssSampler()
+            self._sampler.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+            self.peak = torch.cuda.max_memory_allocated(self.device)
+        elif self._sampler is not None:
+            self.peak = self._sampler.stop()
+        else:
+            self.peak = max(_status_kib("VmHWM") * 1024, current_rss())
+        self.added = max(self.peak - self.baseline, 0)
+
+
+def memory_step(
+    model: ModelConfig, pixels: int, device: str, seed: int, repeat: int = 1
+) -> dict[str, float]:
+    """Training steps of a Q-network on one executed rotation; the peak memory they add.
+
+    Meant to run alone in a fresh process (see `run_memory_step`).
+
+    Args:
+        model: the network's configuration.
+        pixels: heightmap side; the FCN runs on its padded square.
+        device: 'cpu' or 'cuda'.
+        seed: weights and inputs.
+        repeat: measured steps (after one untimed step).
+
+    Returns:
+        {"added_bytes": the largest peak a step added, "step_s": median step time,
+        "padded_px"}.
+    """
+    from gsctl.model.qnet import QNetwork
+
+    torch.set_num_threads(bench_threads())
+    torch.manual_seed(seed)
+    dev = torch.device(device)
+    qnet = QNetwork(model, pixels).to(dev).train()
+    for parameter in qnet.parameters():
+        # Gradient buffers are model state: allocate them before the measured step.
+        parameter.grad = torch.zeros_like(parameter)
+    color, height = random_heightmaps(pixels, np.random.default_rng(seed))
+    color_n, height_n = qnet.preprocess(color, height)
+    kinds = torch.tensor([GRASP], device=dev)
+    rotations = torch.tensor([1 % qnet.rotations], device=dev)
+    row = col = pixels // 2
+
+    def step() -> float:
+        start = time.perf_counter()
+        q = qnet.q_at(color_n, height_n, kinds, rotations)
+        loss = torch.nn.functional.huber_loss(q[:, row, col], torch.ones(1, device=dev))
+        loss.backward()
+        _sync(dev)
+        return time.perf_counter() - start
+
+    for _ in range(WARMUP):
+        # One-time allocations (kernel and allocator caches) are not the step's memory.
+        step()
+    added, times = [], []
+    for _ in range(max(1, repeat)):
+        with PeakMemory(dev) as peak:
+            times.append(step())
+        added.append(peak.added)
+    return {
+        "added_bytes": float(max(added)),
+        "step_s": statistics.median(times),
+        "padded_px": float(qnet.padded),
+    }
+
+
+_CHILD_CODE = "from gsctl.bench import memory_child; memory_child()"
+"""What the fresh memory process runs: arguments as JSON on stdin, the result on stdout."""
+
+
+def memory_child() -> None:
+    """Entry point of the memory process: `memory_step` on JSON arguments read from stdin."""
+    args = json.loads(sys.stdin.read())
+    model = Config.from_dict({"model": args["model"]}, source="memory step").model
+    result = memory_step(model, args["pixels"], args["device"], args["seed"], args["repeat"])
+    sys.stdout.write("\n" + json.dumps(result) + "\n")
+
+
+def run_memory_step(
+    model: ModelConfig, pixels: int, device: torch.device, repeat: int = 1
+) -> dict[str, float]:
+    """`memory_step` in a new Python process, so nothing of this process's heap counts.
+
+    On CPU the child's glibc malloc returns every block above MALLOC_MMAP_THRESHOLD to the
+    system when it is freed, so the resident set follows the live tensors.
+
+    Raises:
+        BenchError: the process failed (its last error line is in the message).
+    """
+    env = dict(os.environ)
+    package_root = str(Path(__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (package_root, env.get("PYTHONPATH")) if p)
+    if device.type != "cuda":
+        env["MALLOC_MMAP_THRESHOLD_"] = str(MALLOC_MMAP_THRESHOLD)
+        env["MALLOC_TRIM_THRESHOLD_"] = str(MALLOC_MMAP_THRESHOLD)
+    args = {"model": dataclasses.asdict(model), "pixels": pixels, "device": str(device)}
+    args.update(seed=BENCH_SEED, repeat=repeat)
+    done = subprocess.run(
+        [sys.executable, "-c", _CHILD_CODE],
+        input=json.dumps(args),
+        capture_output=True,
+        text=True,
+        env=env,
+        check=False,
+    )
+    if done.returncode != 0:
+        lines = [line for line in done.stderr.strip().splitlines() if line.strip()]
+        raise BenchError(
+            f"memory step (memory_efficient={model.memory_efficient}) failed: "
+            f"{lines[-1] if lines else f'exit code {done.returncode}'}"
+        )
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def memory_pixels(config: Config) -> int:
+    """Heightmap side of the memory measurement for this preset."""
+    return MEMORY_SMOKE_PIXELS if config.preset == "smoke" else MEMORY_PAPER_PIXELS
+
+
+def measure_memory(
+    config: Config, device: torch.device, repeat: int, log: Callable[[str], None]
+) -> dict[str, float]:
+    """memory_efficient on vs off for training steps of the paper network (fresh processes)."""
+    pixels = memory_pixels(config)
+    base = paper().model
+    steps = {}
+    for flag in (False, True):
+        steps[flag] = run_memory_step(replace(base, memory_efficient=flag), pixels, device, repeat)
+        label = "memory-efficient" if flag else "standard"
+        log(
+            f"  {label}: +{steps[flag]['added_bytes'] / MEBIBYTE:.0f} MiB peak, "
+            f"{steps[flag]['step_s']:.2f} s per step (median of {repeat})"
+        )
+    standard, efficient = steps[False], steps[True]
+    if standard["added_bytes"] <= 0 or efficient["added_bytes"] <= 0:
+        raise BenchError("memory measurement saw no memory added by a training step")
+    return {
+        "memory_efficient_ratio": efficient["added_bytes"] / standard["added_bytes"],
+        "memory_standard_mb": standard["added_bytes"] / MEBIBYTE,
+        "memory_efficient_mb": efficient["added_bytes"] / MEBIBYTE,
+        "memory_efficient_speed_ratio": standard["step_s"] / efficient["step_s"],
+        "memory_padded_px": standard["padded_px"],
+    }
+
+
+# --- network -----------------------------------------------------------------------------------
+
+
+def build_network(config: Config, device: torch.device) -> torch.nn.Module:
+    """The preset's Q-network with seeded random weights, in eval mode."""
+    from gsctl.model.qnet import QNetwork
+
+    torch.manual_seed(BENCH_SEED)
+    return QNetwork(config.model, config.workspace.pixels).to(device).eval()
+
+
+def measure_decision(qnet: torch.nn.Module, repeat: int, device: torch.device) -> list[float]:
+    """Milliseconds of one greedy decision (q_maps + argmax) on a random heightmap."""
+    from gsctl.model.qnet import argmax_action
+
+    color, height = random_heightmaps(qnet.pixels, np.random.default_rng(BENCH_SEED))
+    times = timed(lambda: argmax_action(qnet.q_maps(color, height)), repeat)
+    return [1e3 * t for t in times]
+
+
+def _paired(
+    plain: Callable[[], Any],
+    variant: Callable[[], Any],
+    repeat: int,
+    sync: Callable[[], None],
+) -> list[float]:
+    """Per-repetition time ratios plain / variant, the two alternating (after a warm-up each)."""
+    ratios = []
+    for fn in (plain, variant):
+        timed(fn, 0, WARMUP, sync)
+    for _ in range(repeat):
+        t_plain = timed(plain, 1, 0, sync)[0]
+        t_variant = timed(variant, 1, 0, sync)[0]
+        ratios.append(t_plain / t_variant)
+    return ratios
+
+
+def measure_forward_ratios(
+    qnet: torch.nn.Module, repeat: int, device: torch.device, log: Callable[[str], None]
+) -> dict[str, list[float]]:
+    """rotation batching, bf16 and channels-last ratios on the same inputs (inference mode)."""
+    color, height = random_heightmaps(qnet.pixels, np.random.default_rng(BENCH_SEED + 1))
+    with torch.inference_mode():
+        color_n, height_n = qnet.preprocess(color, height)
+    sync = lambda: _sync(device)  # noqa: E731
+
+    def forward(net: torch.nn.Module = qnet, c: torch.Tensor = color_n) -> torch.Tensor:
+        with torch.inference_mode():
+            return net(c, height_n)
+
+    def loop() -> torch.Tensor:
+        with torch.inference_mode():
+            return qnet.rotation_batch_loop(color_n, height_n)
+
+    def bf16() -> torch.Tensor:
+        with torch.inference_mode(), torch.autocast(device.type, dtype=torch.bfloat16):
+            return qnet(color_n, height_n)
+
+    out: dict[str, list[float]] = {}
+    log("  rotation batching ...")
+    out["rotation_batching_ratio"] = _paired(loop, forward, repeat, sync)
+    log("  bf16 ...")
+    out["bf16_ratio"] = _paired(forward, bf16, repeat, sync)
+    reference = forward().float()
+    diff = float((reference - bf16().float()).abs().max())
+    out["bf16_q_max_abs_diff"] = [diff]
+    out["bf16_q_max_rel_diff"] = [diff / max(float(reference.abs().max()), TINY)]
+    log("  channels last ...")
+    cl_net = copy.deepcopy(qnet).to(memory_format=torch.channels_last)
+    cl_input = color_n.contiguous(memory_format=torch.channels_last)
+    out["channels_last_ratio"] = _paired(forward, lambda: forward(cl_net, cl_input), repeat, sync)
+    return out
+
+
+def _random_transition(pixels: int, rotations: int, rng: np.random.Generator) -> Any:
+    from gsctl.agents.replay import Transition
+
+    color, height = random_heightmaps(pixels, rng)
+    next_color, next_height = random_heightmaps(pixels, rng)
+    kind = int(rng.integers(3))
+    action = Action(
+        kind, int(rng.integers(rotations)), *(int(v) for v in rng.integers(pixels, size=2))
+    )
+    reward = float(rng.choice([0.0, 0.5, 1.0]))
+    return Transition(color, height, action, reward, next_color, next_height, False, reward > 0)
+
+
+def measure_train_step(config: Config, device: torch.device, repeat: int) -> list[float]:
+    """Milliseconds of one learner update, with the replay already holding enough transitions."""
+    from gsctl.training import build_learner
+
+    learner = build_learner(config.with_overrides(train={"seed": BENCH_SEED}), device)
+    rng = np.random.default_rng(BENCH_SEED)
+    pixels, rotations = config.workspace.pixels, config.model.rotations
+    # Enough updates that every timed one replays `replay_batch` stored transitions.
+    for _ in range(config.train.replay_batch + WARMUP):
+        learner.update(_random_transition(pixels, rotations, rng))
+    times = []
+    for _ in range(repeat):
+        transition = _random_transition(pixels, rotations, rng)
+        start = time.perf_counter()
+        learner.update(transition)
+        _sync(device)
+        times.append(time.perf_counter() - start)
+    return [1e3 * t for t in times]
+
+
+# --- simulation --------------------------------------------------------------------------------
+
+
+def grasp_action(config: Config, obs: dict[str, np.ndarray]) -> Action:
+    """The heuristic policy's grasp; its fallback (the highest object) when it would slide."""
+    from gsctl.agents.heuristic import HeuristicPolicy, find_blobs
+
+    decision = HeuristicPolicy(config).act(obs, np.random.default_rng(BENCH_SEED))
+    if decision.action.kind == GRASP:
+        return decision.action
+    _, blobs = find_blobs(obs["color"], obs["height"], config.workspace.pixel_size)
+    highest = max(blobs, key=lambda b: b.top)
+    return Action(GRASP, 0, *highest.grasp_pixel)
+
+
+def slide_action(config: Config, obs: dict[str, np.ndarray]) -> Action:
+    """A slide whose fingertips start on free belt next to an object and push into it.
+
+    For every object and push direction the start lies behind the object (against the
+    push): from the object's grasp pixel, past its edge, then the fingertips' radius plus
+    SLIDE_GAP_M further. Of the starts inside the heightmap whose fingertip disc is free,
+    the one farthest from every other object wins (the gripper's body is wider than its
+    fingertips, so tall neighbours next to the start would stop the descent).
+    """
+    import cv2
+
+    from gsctl.agents.heuristic import find_blobs
+
+    height = np.asarray(obs["height"], dtype=np.float32)
+    side, rotations = height.shape[0], config.model.rotations
+    clearance_px = (FINGERTIP_RADIUS_M + SLIDE_GAP_M) / config.workspace.pixel_size
+    occupied = height > OCCUPIED_M
+    free_distance = cv2.distanceTransform((~occupied).astype(np.uint8), cv2.DIST_L2, 5)
+    labels, blobs = find_blobs(obs["color"], height, config.workspace.pixel_size)
+
+    def inside(row: float, col: float) -> bool:
+        return 0 <= round(row) < side and 0 <= round(col) < side
+
+    best: tuple[float, Action] | None = None
+    for blob in blobs:
+        others = occupied & (labels != blob.label)
+        distance = cv2.distanceTransform((~others).astype(np.uint8), cv2.DIST_L2, 5)
+        row, col = blob.grasp_pixel
+        for kind in (RIGHT_SLIDE, LEFT_SLIDE):
+            for rotation in range(rotations):
+                dx, dy = slide_direction(Action(kind, rotation, 0, 0), rotations)
+                back = 1.0
+                while (
+                    inside(row - back * dy, col - back * dx)
+                    and occupied[round(row - back * dy), round(col - back * dx)]
+                ):
+                    back += 1.0
+                back += clearance_px
+                sr, sc = round(row - back * dy), round(col - back * dx)
+                if not inside(sr, sc) or free_distance[sr, sc] < clearance_px - 1.0:
+                    continue
+                score = float(distance[sr, sc])
+                if best is None or score > best[0]:
+                    best = (score, Action(kind, rotation, int(sr), int(sc)))
+    return best[1] if best is not None else Action(RIGHT_SLIDE, 0, side // 2, side // 2)
+
+
+def measure_sim(config: Config, repeat: int, log: Callable[[str], None]) -> dict[str, list[float]]:
+    """Grasp and slide wall times, reset times and real-time factors, one clutter per repetition."""
+    from gsctl.sim.env import GraspSlideEnv
+
+    env = GraspSlideEnv(config, seed=BENCH_SEED)
+    out: dict[str, list[float]] = {
+        k: [] for k in ("sim_grasp_s", "sim_slide_s", "sim_reset_s", "sim_realtime_factor")
+    }
+    try:
+        for rep in range(repeat + WARMUP):
+            start = time.perf_counter()
+            obs, _ = env.reset(seed=BENCH_SEED + rep, options={"objects": BENCH_OBJECTS})
+            reset_s = time.perf_counter() - start
+            sim_s = wall_s = 0.0
+            walls = {}
+            for name, choose in (("sim_grasp_s", grasp_action), ("sim_slide_s", slide_action)):
+                action = choose(config, obs)
+                start = time.perf_counter()
+                obs, _, _, _, info = env.step(action)
+                walls[name] = time.perf_counter() - start
+                sim_s += float(info["sim_seconds"])
+                wall_s += walls[name]
+                if rep >= WARMUP:
+                    reason = info["reason"] or "ok"
+                    log(
+                        f"  {action.name} at ({action.row}, {action.col}): "
+                        f"{walls[name]:.2f} s, {reason}"
+                    )
+            if rep < WARMUP:
+                continue
+            for name, wall in walls.items():
+                out[name].append(wall)
+            out["sim_reset_s"].append(reset_s)
+            out["sim_realtime_factor"].append(sim_s / wall_s)
+    finally:
+        env.close()
+    return out
+
+
+def episode_repeat(repeat: int) -> int:
+    """How many whole episodes to time: `repeat`, at most EPISODE_REPEAT_CAP."""
+    return min(repeat, EPISODE_REPEAT_CAP)
+
+
+def measure_episode(
+    config: Config, qnet: torch.nn.Module, repeat: int, log: Callable[[str], None]
+) -> dict[str, list[float]]:
+    """Wall seconds and actions of `repeat` whole greedy episodes of the preset's network."""
+    from gsctl.evaluation import GreedyQPolicy
+    from gsctl.sim.env import GraspSlideEnv
+
+    env = GraspSlideEnv(config, seed=BENCH_SEED)
+    policy = GreedyQPolicy(qnet)
+    rng = np.random.default_rng(BENCH_SEED)
+    seconds, actions = [], []
+    try:
+        for rep in range(repeat):
+            obs, _ = env.reset(seed=BENCH_SEED + 100 + rep, options={"objects": BENCH_OBJECTS})
+            start = time.perf_counter()
+            done, count = False, 0
+            while not done:
+                obs, _, terminated, truncated, info = env.step(policy.act(obs, rng).action)
+                count += 1
+                done = terminated or truncated
+            seconds.append(time.perf_counter() - start)
+            actions.append(count)
+            log(
+                f"  episode {rep}: {count} actions, {info['placed_total']} placed, "
+                f"{seconds[-1]:.1f} s"
+            )
+    finally:
+        env.close()
+    return {"episode_s": seconds, "episode_actions": actions}
+
+
+# --- the whole benchmark -----------------------------------------------------------------------
+
+
+def _measure_all(
+    results: dict[str, Any],
+    config: Config,
+    dev: torch.device,
+    repeat: int,
+    log: Callable[[str], None],
+) -> None:
+    """Every measurement of `run_bench`, added to `results`."""
+    qnet = build_network(config, dev)
+    log("decision ...")
+    add_series(results, "decision_ms", measure_decision(qnet, repeat, dev))
+    log(f"  {results['decision_ms']:.1f} ms")
+    log("forward ratios ...")
+    for name, values in measure_forward_ratios(qnet, repeat, dev, log).items():
+        add_series(results, name, values)
+    log("train step ...")
+    add_series(results, "train_step_ms", measure_train_step(config, dev, repeat))
+    log(f"  {results['train_step_ms']:.1f} ms")
+    log(f"simulation ({BENCH_OBJECTS} objects) ...")
+    sim = measure_sim(config, repeat, log)
+    for name, values in sim.items():
+        add_series(results, name, values)
+    results["sim_action_s"] = (results["sim_grasp_s"] + results["sim_slide_s"]) / 2.0
+    both = sim["sim_grasp_s"] + sim["sim_slide_s"]
+    results["sim_action_s_min"], results["sim_action_s_max"] = min(both), max(both)
+    log("episode ...")
+    episodes = episode_repeat(repeat)
+    results["episode_repeat"] = episodes
+    for name, values in measure_episode(config, qnet, episodes, log).items():
+        add_series(results, name, values)
+    pixels = memory_pixels(config)
+    log(f"memory: paper network, {pixels} px heightmap, one rotation, fresh processes ...")
+    memory = measure_memory(config, dev, repeat, log)
+    for name in (
+        "memory_efficient_ratio",
+        "memory_standard_mb",
+        "memory_efficient_mb",
+        "memory_efficient_speed_ratio",
+    ):
+        add_series(results, name, [memory[name]])
+    results["memory_input_px"] = pixels
+    results["memory_padded_px"] = memory["memory_padded_px"]
+
+
+def write_json(path: Path, results: dict[str, Any]) -> None:
+    """Write the results as one JSON object, atomically."""
+    atomic_write_text(Path(path), json.dumps(results, indent=2) + "\n")
+
+
+def run_bench(
+    config: Config,
+    device: str = "cpu",
+    repeat: int = 5,
+    json_path: Path | None = None,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Run every measurement and return (and optionally write) the results.
+
+    Args:
+        config: the preset to measure (its network, learner and work cell).
+        device: 'cpu', 'cuda' or 'auto' for the network (the simulation is CPU).
+        repeat: timed repetitions of each measurement.
+        json_path: where to write the results as JSON (atomically), or None.
+        log: receives one progress line per step.
+
+    Returns:
+        {"preset", "device", "machine"} strings and numbers: every SERIES name with its
+        `_min` / `_max`, and the SETTINGS.
+
+    Raises:
+        TrainingError: unknown device, or cuda without a GPU.
+        BenchError: a measurement failed.
+    """
+    from gsctl.training import resolve_device
+
+    if repeat < 1:
+        raise BenchError(f"--repeat must be at least 1, got {repeat}")
+    dev = resolve_device(device)
+    threads = bench_threads()
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    results: dict[str, Any] = {
+        "preset": config.preset,
+        "device": str(dev),
+        "machine": machine_description(dev),
+        "repeat": repeat,
+        "torch_threads": threads,
+        "pixels": config.workspace.pixels,
+        "rotations": config.model.rotations,
+    }
+    log(f"bench {config.preset} on {results['machine']}, device {dev}, {repeat} repetitions")
+    try:
+        _measure_all(results, config, dev, repeat, log)
+    finally:
+        torch.set_num_threads(previous)
+    if json_path is not None:
+        write_json(json_path, results)
+        log(f"wrote {json_path}")
+    return results
+
+
+def _fmt(value: float) -> str:
+    if value == 0 or not math.isfinite(value):
+        return str(value)
+    return f"{value:.3g}" if abs(value) < 1e4 else f"{value:.0f}"
+
+
+def bench_table(results: dict[str, Any]) -> Table:
+    """A rich table of the results: name, median, min, max, unit."""
+    table = Table(
+        title=f"gsctl bench: {results.get('preset', '?')} on {results.get('device', '?')} "
+        f"({results.get('repeat', '?')} repetitions)"
+    )
+    for column in ("name", "median", "min", "max", "unit"):
+        table.add_column(column, justify="left" if column in ("name", "unit") else "right")
+    for name, unit in SERIES:
+        if name not in results:
+            continue
+        low, high = (
+            results.get(f"{name}_min", results[name]),
+            results.get(f"{name}_max", results[name]),
+        )
+        table.add_row(name, _fmt(results[name]), _fmt(low), _fmt(high), unit)
+    for name in SETTINGS:
+        if name in results:
+            table.add_row(name, _fmt(results[name]), "", "", "")
+    return table

@@ -1,0 +1,576 @@
+"""`gsctl compare`: train variants of G&S side by side and evaluate them on one protocol.
+
+Variants (the paper's section 4 comparisons and two non-learning floors):
+    gs                the preset as it is (the paper's G&S);
+    baseline          train.method = "baseline" (supervised binary classification, Fig. 12);
+    resnet            the preset's ResNet-style trunk instead of its DenseNet-style one
+                      (resnet101 for paper, res_lite for lite / smoke; Fig. 13);
+    no-slide-rewards  slides that change the scene earn nothing (Fig. 14);
+    no-pretrained     G&S from scratch, against a gs trained from --pretrained PATH (Fig. 15);
+    no-depth          RGB trunk only, no DDD trunk (Fig. 15);
+    heuristic, random the non-learning floors (no training).
+
+Every learned variant trains with the same preset, seed, object count and episode budget,
+in OUT/runs/<variant> (rerunning the same compare continues unfinished runs), unless a
+`--from RUN_DIR` provides it; a run folder is matched to a variant by its config.json.
+ImageNet weights (`pretrained`) go to the variants that keep the preset's trunk and both
+trunks, as in the paper: gs, baseline, no-slide-rewards; resnet, no-depth and
+no-pretrained train from scratch (the paper's no-depth variant is trained from scratch, and
+the weights file fits the preset's trunk only).
+
+Then every variant is evaluated greedily with test-clutter's protocol: the same episodes and
+scene seeds for all (gsctl.evaluation.plan_jobs over min, medium, max and the complicated
+scenarios). The evaluation seed is `config.eval.seed + seed`, so the default compare
+(seed 0) plays exactly the scenes of a default `gsctl test-clutter`.
+
+Outputs in OUT (all written atomically):
+    curves.csv   variant, episode, success_rate, grasp_success (moving averages over
+                 CURVE_WINDOW episodes), success_rate_raw, grasp_success_raw;
+    curves.png   training success rate against episode, one line per learned variant
+                 (the paper's Figures 12-15);
+    table.csv    variant, then gsctl.evaluation.SUMMARY_COLUMNS (one row per variant and
+                 category), then policy, train_episodes, run;
+    eval/<variant>/episodes.csv and summary.csv   the evaluation episodes;
+    compare.json the settings: variants, preset, seeds, budgets, run folders.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import multiprocessing
+import queue
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rich.table import Table
+
+from gsctl.config import Config, ConfigError
+
+VARIANTS: tuple[str, ...] = (
+    "gs",
+    "baseline",
+    "resnet",
+    "no-slide-rewards",
+    "no-pretrained",
+    "no-depth",
+    "heuristic",
+    "random",
+)
+"""Every variant `gsctl compare` knows, in report order."""
+FLOORS: tuple[str, ...] = ("heuristic", "random")
+"""Variants that do not learn: evaluated with the preset's configuration, never trained."""
+PRETRAINED_VARIANTS: tuple[str, ...] = ("gs", "baseline", "no-slide-rewards")
+"""Learned variants that start from `pretrained` when it is given."""
+RESNET_TRUNKS: dict[str, str] = {
+    "densenet121": "resnet101",
+    "dense_lite": "res_lite",
+    "resnet101": "resnet101",
+    "res_lite": "res_lite",
+}
+"""The ResNet-style trunk that stands in for each preset trunk in the `resnet` variant."""
+CURVE_WINDOW = 50
+"""Episodes in the moving averages of curves.csv and curves.png."""
+LOG_FRACTION = 10
+"""Training progress is logged about this many times per run."""
+POLL_S = 0.2
+"""How often the parent collects progress lines from parallel training processes, seconds."""
+TABLE_EXTRA: tuple[str, ...] = ("policy", "train_episodes", "run")
+"""table.csv columns after the summary columns."""
+CURVE_COLUMNS: tuple[str, ...] = (
+    "variant",
+    "episode",
+    "success_rate",
+    "grasp_success",
+    "success_rate_raw",
+    "grasp_success_raw",
+)
+"""curves.csv columns."""
+NO_PRETRAINED_NEEDS = (
+    "variant no-pretrained compares against a gs run trained from --pretrained PATH "
+    "(ImageNet weights for the trunks); without --pretrained, gs itself trains from scratch. "
+    "Pass --pretrained PATH or leave out no-pretrained"
+)
+
+
+class CompareError(ValueError):
+    """Bad compare input (unknown variant, unmatched --from folder, ...); the message names it."""
+
+
+@dataclass(frozen=True)
+class Learned:
+    """One learned variant's training run."""
+
+    variant: str
+    """Variant name."""
+    config: Config
+    """The configuration it trains (or was trained) with."""
+    run_dir: Path
+    """Its run folder."""
+    reused: bool
+    """Given by --from (never trained or resumed here)."""
+
+
+def _signature(config: Config) -> tuple[str, str, bool, bool, bool]:
+    """What tells the variants apart: method, backbone, slide rewards, depth, pretrained."""
+    return (
+        config.train.method,
+        config.model.backbone,
+        config.train.slide_rewards,
+        config.model.depth,
+        bool(config.train.pretrained),
+    )
+
+
+def _describe(config: Config) -> str:
+    method, backbone, slide_rewards, depth, pretrained = _signature(config)
+    return (
+        f"method {method}, backbone {backbone}, slide_rewards {slide_rewards}, "
+        f"depth {depth}, pretrained {'yes' if pretrained else 'no'}"
+    )
+
+
+def check_variants(variants: Sequence[str], pretrained: str) -> list[str]:
+    """The requested variants, validated.
+
+    Raises:
+        CompareError: none given, an unknown or repeated name, or no-pretrained without
+            `pretrained`.
+    """
+    if not variants:
+        raise CompareError(f"name at least one variant: {' '.join(VARIANTS)}")
+    seen: list[str] = []
+    for name in variants:
+        if name not in VARIANTS:
+            raise CompareError(f"unknown variant {name!r}; expected some of: {' '.join(VARIANTS)}")
+        if name in seen:
+            raise CompareError(f"variant {name!r} is given twice")
+        seen.append(name)
+    if "no-pretrained" in seen and not pretrained:
+        raise CompareError(NO_PRETRAINED_NEEDS)
+    return seen
+
+
+def base_config(config: Config, episodes: int | None, seed: int) -> Config:
+    """The preset with the compare's seed and (when given) episode budget."""
+    train: dict[str, Any] = {"seed": seed}
+    if episodes is not None:
+        train["episodes"] = episodes
+        train["epsilon_decay_episodes"] = episodes
+    return config.with_overrides(train=train)
+
+
+def variant_config(
+    variant: str, config: Config, episodes: int | None, seed: int, pretrained: str = ""
+) -> Config:
+    """The configuration a variant trains (or, for the floors, is evaluated) with.
+
+    Args:
+        variant: one of VARIANTS.
+        config: the preset.
+        episodes: training budget (overrides train.episodes and epsilon_decay_episodes).
+        seed: training seed.
+        pretrained: ImageNet state-dict file for PRETRAINED_VARIANTS, or empty.
+
+    Raises:
+        CompareError: unknown variant, or a preset trunk without a ResNet counterpart.
+    """
+    base = base_config(config, episodes, seed)
+    if variant in FLOORS:
+        return base
+    train: dict[str, Any] = {"pretrained": pretrained if variant in PRETRAINED_VARIANTS else ""}
+    model: dict[str, Any] = {}
+    if variant == "baseline":
+        train["method"] = "baseline"
+    elif variant == "resnet":
+        trunk = RESNET_TRUNKS.get(config.model.backbone)
+        if trunk is None:
+            raise CompareError(
+                f"resnet: no ResNet-style trunk for backbone {config.model.backbone}"
+            )
+        model["backbone"] = trunk
+    elif variant == "no-slide-rewards":
+        train["slide_rewards"] = False
+    elif variant == "no-depth":
+        model["depth"] = False
+    elif variant not in ("gs", "no-pretrained"):
+        raise CompareError(f"unknown variant {variant!r}; expected some of: {' '.join(VARIANTS)}")
+    return base.with_overrides(train=train, model=model)
+
+
+def read_run_config(run_dir: Path) -> Config:
+    """The Config in a run folder's config.json.
+
+    Raises:
+        CompareError: no folder, no config.json, or not a gsctl run configuration.
+    """
+    path = Path(run_dir) / "config.json"
+    if not Path(run_dir).is_dir():
+        raise CompareError(f"--from {run_dir}: no such run folder")
+    if not path.is_file():
+        raise CompareError(f"--from {run_dir}: no config.json here (not a gsctl run folder)")
+    try:
+        return Config.from_dict(json.loads(path.read_text()), source=str(path))
+    except (json.JSONDecodeError, ConfigError) as exc:
+        raise CompareError(f"{path}: not a gsctl run configuration ({exc})") from None
+
+
+def match_runs(
+    from_runs: Sequence[Path], wanted: Mapping[str, Config], preset: str
+) -> dict[str, Path]:
+    """Which requested learned variant each --from run folder provides.
+
+    Args:
+        from_runs: run folders.
+        wanted: learned variant -> the configuration it would train with.
+        preset: the compare's preset name (a run of another preset is refused).
+
+    Returns:
+        variant -> run folder.
+
+    Raises:
+        CompareError: a folder that is not a run, of another preset, without
+            checkpoints/latest.pt, that matches no requested variant, or a second folder
+            for the same variant.
+    """
+    matched: dict[str, Path] = {}
+    for run_dir in from_runs:
+        run_dir = Path(run_dir)
+        stored = read_run_config(run_dir)
+        if stored.preset != preset:
+            raise CompareError(
+                f"--from {run_dir}: a run of preset {stored.preset!r}; this compare uses {preset!r}"
+            )
+        if not (run_dir / "checkpoints" / "latest.pt").is_file():
+            raise CompareError(f"--from {run_dir}: no checkpoints/latest.pt (nothing trained yet)")
+        hits = [v for v, c in wanted.items() if _signature(c) == _signature(stored)]
+        if not hits:
+            asked = ", ".join(wanted) or "none"
+            raise CompareError(
+                f"--from {run_dir}: matches no requested learned variant ({asked}); "
+                f"it was trained with {_describe(stored)}"
+            )
+        variant = hits[0]
+        if variant in matched:
+            raise CompareError(f"--from {run_dir} and {matched[variant]} both provide {variant}")
+        matched[variant] = run_dir
+    return matched
+
+
+def _episodes_done(run_dir: Path) -> int:
+    from gsctl.results import read_csv
+
+    path = run_dir / "episodes.csv"
+    return len(read_csv(path)) if path.is_file() else 0
+
+
+def _check_existing(learned: Learned) -> bool:
+    """Whether OUT/runs/<variant> already holds this variant's run (to continue it).
+
+    Raises:
+        CompareError: the folder holds another configuration or a run without a checkpoint.
+    """
+    path = learned.run_dir / "config.json"
+    if not path.is_file():
+        return False
+    stored = read_run_config(learned.run_dir)
+    expected = learned.config.to_dict()
+    have = stored.to_dict()
+    for data in (expected, have):
+        data["train"].pop("device", None)
+    if have != expected:
+        differ = sorted(
+            f"{section}.{key}"
+            for section, values in expected.items()
+            if isinstance(values, dict)
+            for key, value in values.items()
+            if have.get(section, {}).get(key) != value
+        )
+        raise CompareError(
+            f"{learned.run_dir}: holds a {learned.variant} run with other settings "
+            f"({', '.join(differ) or 'preset'}); choose another --out"
+        )
+    if not (learned.run_dir / "checkpoints" / "latest.pt").is_file():
+        raise CompareError(
+            f"{learned.run_dir}: an interrupted run without a checkpoint; delete the folder "
+            f"to train {learned.variant} again"
+        )
+    return True
+
+
+def _train(
+    variant: str,
+    config: Config,
+    run_dir: Path,
+    resume: bool,
+    report: Callable[[str], None],
+) -> int:
+    """Train (or continue) one variant's run; returns its episodes."""
+    from gsctl.training import RUNNING_WINDOW, Trainer, TrainingInterrupted
+
+    total = config.train.episodes
+    every = max(1, math.ceil(total / LOG_FRACTION))
+    trainer = Trainer(config, run_dir, resume=resume, episodes=total if resume else None)
+
+    def on_episode(progress: Any) -> None:
+        done = progress.episode + 1
+        if done % every == 0 or done == total:
+            report(
+                f"  {variant}: episode {done}/{total}, success {progress.running_success:.3f} "
+                f"grasp {progress.running_grasp:.3f} (last {RUNNING_WINDOW})"
+            )
+
+    try:
+        return trainer.run(on_episode)
+    except TrainingInterrupted as stop:
+        raise CompareError(
+            f"interrupted: {variant} saved {stop.episode} episodes in {run_dir}; "
+            "run the same compare again to continue"
+        ) from None
+
+
+def _train_worker(args: tuple[str, Config, Path, bool, int, Any]) -> tuple[str, int]:
+    """One variant's training in a spawned process; progress lines go to the queue."""
+    import torch
+
+    variant, config, run_dir, resume, threads, lines = args
+    torch.set_num_threads(threads)
+    return variant, _train(variant, config, run_dir, resume, lines.put)
+
+
+def train_variants(to_train: Sequence[Learned], jobs: int, log: Callable[[str], None]) -> None:
+    """Train (or continue) the runs, up to `jobs` at a time in spawned processes."""
+    resume = {item.variant: _check_existing(item) for item in to_train}
+    for item in to_train:
+        if resume[item.variant]:
+            done = _episodes_done(item.run_dir)
+            action = f"continuing ({done}/{item.config.train.episodes} episodes done)"
+        else:
+            action = "training"
+        log(f"{action} {item.variant} ({_describe(item.config)}) in {item.run_dir}")
+    if jobs <= 1 or len(to_train) <= 1:
+        for item in to_train:
+            _train(item.variant, item.config, item.run_dir, resume[item.variant], log)
+        return
+    workers = min(jobs, len(to_train))
+    from gsctl.bench import available_cores
+
+    threads = max(1, available_cores() // workers)
+    context = multiprocessing.get_context("spawn")
+    with context.Manager() as manager, context.Pool(workers) as pool:
+        lines = manager.Queue()
+        pending = [
+            pool.apply_async(
+                _train_worker,
+                ((item.variant, item.config, item.run_dir, resume[item.variant], threads, lines),),
+            )
+            for item in to_train
+        ]
+        while pending:
+            with contextlib.suppress(queue.Empty):
+                log(lines.get(timeout=POLL_S))
+            for result in [p for p in pending if p.ready()]:
+                pending.remove(result)
+                variant, episodes = result.get()
+                log(f"  {variant}: done, {episodes} episodes")
+        while not lines.empty():
+            log(lines.get())
+
+
+def _number(value: Any) -> float:
+    return float(value) if value not in ("", None) else math.nan
+
+
+def curve_rows(variant: str, episodes: Sequence[Mapping[str, Any]], window: int) -> list[dict]:
+    """curves.csv rows of one run from its episodes.csv rows (moving averages and raw values)."""
+    from gsctl.visualize import moving_average
+
+    success = [_number(r["success_rate"]) for r in episodes]
+    grasp = [_number(r["grasp_success"]) for r in episodes]
+    success_ma, grasp_ma = moving_average(success, window), moving_average(grasp, window)
+    return [
+        {
+            "variant": variant,
+            "episode": int(r["episode"]),
+            "success_rate": success_ma[i],
+            "grasp_success": grasp_ma[i],
+            "success_rate_raw": success[i],
+            "grasp_success_raw": grasp[i],
+        }
+        for i, r in enumerate(episodes)
+    ]
+
+
+def write_curves(out: Path, learned: Sequence[Learned]) -> list[dict]:
+    """curves.csv and curves.png from the runs' episodes.csv files."""
+    from gsctl.results import read_csv, write_csv
+    from gsctl.visualize import line_plot, write_png
+
+    rows: list[dict] = []
+    series: dict[str, tuple[list[float], list[float]]] = {}
+    for item in learned:
+        path = item.run_dir / "episodes.csv"
+        mine = curve_rows(item.variant, read_csv(path) if path.is_file() else [], CURVE_WINDOW)
+        rows.extend(mine)
+        series[item.variant] = (
+            [float(r["episode"]) for r in mine],
+            [r["success_rate"] for r in mine],
+        )
+    write_csv(out / "curves.csv", CURVE_COLUMNS, rows)
+    image = line_plot(
+        series,
+        f"training success rate (moving average over {CURVE_WINDOW} episodes)",
+        "episode",
+        "success rate",
+    )
+    write_png(out / "curves.png", image)
+    return rows
+
+
+def _cell(row: Mapping[str, Any] | None) -> str:
+    if row is None:
+        return "-"
+
+    def fmt(value: Any) -> str:
+        return "-" if value is None or value != value else f"{value:.3f}"
+
+    return f"{fmt(row['success_rate'])} / {fmt(row['grasp_success'])}"
+
+
+def results_table(
+    summaries: Mapping[str, Sequence[Mapping[str, Any]]], categories: Sequence[str], title: str
+) -> Table:
+    """Variant x category: mean success rate / mean grasp success."""
+    table = Table(title=title)
+    table.add_column("variant")
+    for category in categories:
+        table.add_column(category, justify="right")
+    for variant, summary in summaries.items():
+        by_category = {row["category"]: row for row in summary}
+        table.add_row(variant, *(_cell(by_category.get(c)) for c in categories))
+    return table
+
+
+def run_compare(
+    variants: list[str],
+    config: Config,
+    episodes: int | None,
+    eval_episodes: int,
+    seed: int,
+    out: Path,
+    from_runs: list[Path],
+    pretrained: str,
+    jobs: int,
+    log: Callable[[str], None],
+    categories: Sequence[str] | None = None,
+) -> Table:
+    """Train the learned variants, evaluate every variant, write the comparison files.
+
+    Args:
+        variants: names from VARIANTS.
+        config: the preset.
+        episodes: training budget per learned variant (None: the preset's).
+        eval_episodes: evaluation episodes per density (every complicated file runs at
+            least once).
+        seed: training seed; the evaluation uses config.eval.seed + seed.
+        out: output folder.
+        from_runs: existing run folders to use instead of training their variants.
+        pretrained: ImageNet state dict for PRETRAINED_VARIANTS ('' for none).
+        jobs: variants trained (and evaluation processes run) in parallel.
+        log: receives progress lines.
+        categories: evaluation categories (default gsctl.evaluation.CATEGORIES).
+
+    Returns:
+        A rich table, variant x category: success rate / grasp success.
+
+    Raises:
+        CompareError: bad variants or --from folders (see `check_variants`, `match_runs`).
+    """
+    from gsctl.evaluation import CATEGORIES, PolicySpec, evaluate, plan_jobs, write_results
+    from gsctl.results import atomic_write_text, write_csv
+
+    names = check_variants(variants, pretrained)
+    if pretrained and not Path(pretrained).is_file():
+        raise CompareError(f"--pretrained: file not found: {pretrained}")
+    out = Path(out)
+    chosen = list(categories or CATEGORIES)
+    wanted = {
+        v: variant_config(v, config, episodes, seed, pretrained) for v in names if v not in FLOORS
+    }
+    given = match_runs(from_runs, wanted, config.preset)
+    learned: list[Learned] = []
+    for variant, variant_cfg in wanted.items():
+        if variant in given:
+            stored = read_run_config(given[variant])
+            learned.append(Learned(variant, stored, given[variant], reused=True))
+            log(f"{variant}: using {given[variant]} ({_episodes_done(given[variant])} episodes)")
+            differ = [
+                f"{key} {getattr(stored.train, key)} (not {getattr(variant_cfg.train, key)})"
+                for key in ("seed", "objects", "episodes")
+                if getattr(stored.train, key) != getattr(variant_cfg.train, key)
+            ]
+            if differ:
+                log(f"  note: that run differs from this compare in {', '.join(differ)}")
+        else:
+            learned.append(Learned(variant, variant_cfg, out / "runs" / variant, reused=False))
+    train_variants([item for item in learned if not item.reused], jobs, log)
+
+    eval_seed = config.eval.seed + seed
+    complicated: list[Path] = []
+    if "complicated" in chosen:
+        from gsctl.scenarios import complicated_scenarios
+
+        complicated = complicated_scenarios()
+    episode_jobs = plan_jobs(chosen, [], eval_episodes, eval_seed, complicated)
+    by_variant = {item.variant: item for item in learned}
+    summaries: dict[str, list[dict[str, Any]]] = {}
+    table_rows: list[dict[str, Any]] = []
+    for variant in names:
+        item = by_variant.get(variant)
+        if item is None:
+            spec = PolicySpec(kind=variant, config=base_config(config, episodes, seed))
+        else:
+            checkpoint = item.run_dir / "checkpoints" / "latest.pt"
+            spec = PolicySpec(kind="learned", config=item.config, checkpoint=str(checkpoint))
+        log(f"evaluating {variant}: {len(episode_jobs)} episodes (seed {eval_seed})")
+        rows = evaluate(spec, episode_jobs, workers=jobs)
+        summary = write_results(out / "eval" / variant, rows, chosen)
+        summaries[variant] = summary
+        trained = _episodes_done(item.run_dir) if item is not None else 0
+        for row in summary:
+            table_rows.append(
+                {
+                    "variant": variant,
+                    **row,
+                    "policy": spec.kind,
+                    "train_episodes": trained,
+                    "run": str(item.run_dir) if item is not None else "",
+                }
+            )
+
+    from gsctl.evaluation import SUMMARY_COLUMNS
+
+    write_csv(out / "table.csv", ("variant", *SUMMARY_COLUMNS, *TABLE_EXTRA), table_rows)
+    write_curves(out, learned)
+    settings = {
+        "variants": names,
+        "preset": config.preset,
+        "seed": seed,
+        "eval_seed": eval_seed,
+        "episodes": episodes if episodes is not None else config.train.episodes,
+        "eval_episodes": eval_episodes,
+        "categories": chosen,
+        "pretrained": pretrained,
+        "runs": {item.variant: str(item.run_dir) for item in learned},
+        "reused": [item.variant for item in learned if item.reused],
+    }
+    atomic_write_text(out / "compare.json", json.dumps(settings, indent=2) + "\n")
+    return results_table(
+        summaries,
+        chosen,
+        f"success rate / grasp success ({config.preset}, {eval_episodes} "
+        f"episode{'s' if eval_episodes != 1 else ''} per density)",
+    )

@@ -1,0 +1,229 @@
+"""`gsctl compare`: variant -> configuration, --from matching, and a tiny end-to-end compare."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import pytest
+import torch
+
+from gsctl.compare import (
+    CURVE_COLUMNS,
+    TABLE_EXTRA,
+    CompareError,
+    curve_rows,
+    match_runs,
+    run_compare,
+    variant_config,
+)
+from gsctl.config import paper, smoke
+from gsctl.evaluation import SUMMARY_COLUMNS
+from gsctl.results import read_csv
+
+LEARNED = ("gs", "baseline", "resnet", "no-slide-rewards", "no-pretrained", "no-depth")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread() -> Iterator[None]:
+    """Smoke-sized networks run fastest on one thread, and a shared machine does not thrash."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_variant_configs() -> None:
+    base = smoke()
+    configs = {v: variant_config(v, base, episodes=5, seed=3, pretrained="") for v in LEARNED}
+    for config in configs.values():
+        assert config.preset == "smoke"
+        assert config.train.seed == 3
+        assert config.train.episodes == 5 and config.train.epsilon_decay_episodes == 5
+        assert config.train.objects == base.train.objects
+        assert config.train.pretrained == ""
+    gs = configs["gs"]
+    assert (gs.train.method, gs.model.backbone) == ("gs", base.model.backbone)
+    assert gs.train.slide_rewards and gs.model.depth
+    assert configs["baseline"].train.method == "baseline"
+    assert configs["resnet"].model.backbone == "res_lite"
+    assert variant_config("resnet", paper(), None, 0).model.backbone == "resnet101"
+    assert configs["no-slide-rewards"].train.slide_rewards is False
+    assert configs["no-depth"].model.depth is False
+    # Everything else stays the preset's.
+    for variant, config in configs.items():
+        changed = {
+            f"{section}.{key}"
+            for section, values in config.to_dict().items()
+            if isinstance(values, dict)
+            for key, value in values.items()
+            if base.to_dict()[section][key] != value
+        }
+        expected = {"train.seed", "train.episodes", "train.epsilon_decay_episodes"}
+        extra = {
+            "gs": set(),
+            "no-pretrained": set(),
+            "baseline": {"train.method"},
+            "resnet": {"model.backbone"},
+            "no-slide-rewards": {"train.slide_rewards"},
+            "no-depth": {"model.depth"},
+        }[variant]
+        assert changed == expected | extra, variant
+    assert variant_config("heuristic", base, None, 0).train.episodes == base.train.episodes
+
+
+def test_pretrained_goes_to_the_preset_trunk_variants() -> None:
+    got = {v: variant_config(v, smoke(), 2, 0, "w.pt").train.pretrained for v in LEARNED}
+    assert got == {
+        "gs": "w.pt",
+        "baseline": "w.pt",
+        "no-slide-rewards": "w.pt",
+        "resnet": "",
+        "no-depth": "",
+        "no-pretrained": "",
+    }
+
+
+def test_bad_variant_lists_are_refused(tmp_path: Path) -> None:
+    def compare(variants: list[str], pretrained: str = "") -> None:
+        run_compare(variants, smoke(), 1, 1, 0, tmp_path / "out", [], pretrained, 1, print)
+
+    with pytest.raises(CompareError, match="--pretrained PATH"):
+        compare(["gs", "no-pretrained"])
+    with pytest.raises(CompareError, match="unknown variant 'dqn'"):
+        compare(["dqn"])
+    with pytest.raises(CompareError, match="given twice"):
+        compare(["gs", "gs"])
+    with pytest.raises(CompareError, match="file not found"):
+        compare(["gs", "no-pretrained"], pretrained=str(tmp_path / "missing.pt"))
+    assert not (tmp_path / "out").exists()
+
+
+def fake_run(root: Path, name: str, config, checkpoint: bool = True) -> Path:  # noqa: ANN001
+    run = root / name
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "config.json").write_text(config.to_json())
+    if checkpoint:
+        (run / "checkpoints" / "latest.pt").write_bytes(b"")
+    return run
+
+
+def test_from_runs_match_by_their_config(tmp_path: Path) -> None:
+    base = smoke()
+    wanted = {v: variant_config(v, base, 4, 0) for v in ("gs", "baseline", "no-depth")}
+    # A run trained with another budget and seed still provides its variant.
+    gs_run = fake_run(tmp_path, "a", variant_config("gs", base, 9, 5))
+    baseline_run = fake_run(tmp_path, "b", wanted["baseline"])
+    depth_run = fake_run(tmp_path, "c", wanted["no-depth"])
+    assert match_runs([baseline_run, gs_run, depth_run], wanted, "smoke") == {
+        "baseline": baseline_run,
+        "gs": gs_run,
+        "no-depth": depth_run,
+    }
+    slides = fake_run(tmp_path, "d", variant_config("no-slide-rewards", base, 4, 0))
+    with pytest.raises(CompareError) as info:
+        match_runs([gs_run, slides], wanted, "smoke")
+    assert str(slides) in str(info.value) and "slide_rewards False" in str(info.value)
+    with pytest.raises(CompareError, match="both provide gs"):
+        match_runs([gs_run, fake_run(tmp_path, "e", wanted["gs"])], wanted, "smoke")
+    with pytest.raises(CompareError, match="preset 'paper'"):
+        match_runs([fake_run(tmp_path, "f", variant_config("gs", paper(), 4, 0))], wanted, "smoke")
+    with pytest.raises(CompareError, match="latest.pt"):
+        match_runs([fake_run(tmp_path, "g", wanted["gs"], checkpoint=False)], wanted, "smoke")
+    (tmp_path / "h").mkdir()
+    with pytest.raises(CompareError, match="no config.json"):
+        match_runs([tmp_path / "h"], wanted, "smoke")
+
+
+def test_a_foreign_run_in_the_output_folder_is_refused(tmp_path: Path) -> None:
+    fake_run(tmp_path / "out" / "runs", "gs", variant_config("gs", smoke(), 1, 7))
+    with pytest.raises(CompareError, match=r"other settings \(train.seed\)"):
+        run_compare(["gs"], smoke(), 1, 1, 0, tmp_path / "out", [], "", 1, print)
+
+
+def test_curve_rows_average_and_keep_the_raw_values() -> None:
+    episodes = [
+        {"episode": "0", "success_rate": "0", "grasp_success": ""},
+        {"episode": "1", "success_rate": "1", "grasp_success": "0.5"},
+        {"episode": "2", "success_rate": "0.5", "grasp_success": "1"},
+    ]
+    rows = curve_rows("gs", episodes, window=2)
+    assert [r["episode"] for r in rows] == [0, 1, 2]
+    assert [r["success_rate"] for r in rows] == [0.0, 0.5, 0.75]
+    assert math.isnan(rows[0]["grasp_success"]) and math.isnan(rows[0]["grasp_success_raw"])
+    assert [r["grasp_success"] for r in rows[1:]] == [0.5, 0.75]
+    assert [r["success_rate_raw"] for r in rows] == [0.0, 1.0, 0.5]
+    assert set(rows[0]) == set(CURVE_COLUMNS)
+
+
+@pytest.fixture(scope="module")
+def compared(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object, list[str]]:
+    """gs, baseline and heuristic on the smoke preset, one training and one eval episode."""
+    out = tmp_path_factory.mktemp("compare")
+    lines: list[str] = []
+    table = run_compare(
+        ["gs", "baseline", "heuristic"],
+        smoke(),
+        episodes=1,
+        eval_episodes=1,
+        seed=0,
+        out=out,
+        from_runs=[],
+        pretrained="",
+        jobs=1,
+        log=lines.append,
+        categories=["min"],
+    )
+    return out, table, lines
+
+
+def test_compare_writes_every_file(compared: tuple[Path, object, list[str]]) -> None:
+    out, table, lines = compared
+    curves = read_csv(out / "curves.csv")
+    assert list(curves[0]) == list(CURVE_COLUMNS)
+    assert {(r["variant"], r["episode"]) for r in curves} == {("gs", "0"), ("baseline", "0")}
+    rows = read_csv(out / "table.csv")
+    assert list(rows[0]) == ["variant", *SUMMARY_COLUMNS, *TABLE_EXTRA]
+    assert [(r["variant"], r["category"]) for r in rows] == [
+        ("gs", "min"),
+        ("baseline", "min"),
+        ("heuristic", "min"),
+    ]
+    for row in rows:
+        assert 0.0 <= float(row["success_rate"]) <= 1.0 and row["episodes"] == "1"
+    assert [r["train_episodes"] for r in rows] == ["1", "1", "0"]
+    image = cv2.imread(str(out / "curves.png"))
+    assert image is not None and image.shape[2] == 3
+    for variant in ("gs", "baseline", "heuristic"):
+        assert (out / "eval" / variant / "episodes.csv").is_file()
+    for variant in ("gs", "baseline"):
+        assert (out / "runs" / variant / "checkpoints" / "latest.pt").is_file()
+    assert not (out / "runs" / "heuristic").exists()
+    assert (out / "compare.json").is_file()
+    assert [c.header for c in table.columns] == ["variant", "min"]
+    assert table.row_count == 3
+    assert any("training gs" in line for line in lines)
+
+
+def test_from_reuses_a_run_without_training(
+    compared: tuple[Path, object, list[str]], tmp_path: Path
+) -> None:
+    first, _, _ = compared
+    run = first / "runs" / "gs"
+    checkpoint = run / "checkpoints" / "latest.pt"
+    before = checkpoint.stat().st_mtime_ns
+    out = tmp_path / "again"
+    lines: list[str] = []
+    run_compare(["gs"], smoke(), 1, 1, 0, out, [run], "", 1, lines.append, categories=["min"])
+    assert checkpoint.stat().st_mtime_ns == before
+    assert not (out / "runs").exists()
+    rows = read_csv(out / "table.csv")
+    assert [(r["variant"], r["run"]) for r in rows] == [("gs", str(run))]
+    assert read_csv(out / "curves.csv")[0]["variant"] == "gs"
+    assert any(f"using {run}" in line for line in lines)
+    # The same scenes as the first compare: identical episodes for the same network.
+    again = read_csv(out / "eval" / "gs" / "episodes.csv")[0]
+    first_row = read_csv(first / "eval" / "gs" / "episodes.csv")[0]
+    assert again["seed"] == first_row["seed"] and again["actions"] == first_row["actions"]
