@@ -684,24 +684,44 @@ def measure_episode(
 # --- the whole benchmark -----------------------------------------------------------------------
 
 
+BENCH_PARTS: tuple[str, ...] = ("decision", "train", "sim", "memory")
+"""Groups of measurements `gsctl bench --only` can select."""
+
+
 def _measure_all(
     results: dict[str, Any],
     config: Config,
     dev: torch.device,
     repeat: int,
     log: Callable[[str], None],
+    parts: frozenset[str] = frozenset(BENCH_PARTS),
 ) -> None:
-    """Every measurement of `run_bench`, added to `results`."""
+    """The measurements of `run_bench` named in `parts`, added to `results`."""
     qnet = build_network(config, dev)
-    log("decision ...")
-    add_series(results, "decision_ms", measure_decision(qnet, repeat, dev))
-    log(f"  {results['decision_ms']:.1f} ms")
-    log("forward ratios ...")
-    for name, values in measure_forward_ratios(qnet, repeat, dev, log).items():
-        add_series(results, name, values)
-    log("train step ...")
-    add_series(results, "train_step_ms", measure_train_step(config, dev, repeat))
-    log(f"  {results['train_step_ms']:.1f} ms")
+    if "decision" in parts:
+        log("decision ...")
+        add_series(results, "decision_ms", measure_decision(qnet, repeat, dev))
+        log(f"  {results['decision_ms']:.1f} ms")
+        log("forward ratios ...")
+        for name, values in measure_forward_ratios(qnet, repeat, dev, log).items():
+            add_series(results, name, values)
+    if "train" in parts:
+        log("train step ...")
+        add_series(results, "train_step_ms", measure_train_step(config, dev, repeat))
+        log(f"  {results['train_step_ms']:.1f} ms")
+    if "sim" in parts:
+        _measure_sim_parts(results, config, qnet, repeat, log)
+    if "memory" in parts:
+        _measure_memory_part(results, config, dev, repeat, log)
+
+
+def _measure_sim_parts(
+    results: dict[str, Any],
+    config: Config,
+    qnet: torch.nn.Module,
+    repeat: int,
+    log: Callable[[str], None],
+) -> None:
     log(f"simulation ({BENCH_OBJECTS} objects) ...")
     sim = measure_sim(config, repeat, log)
     for name, values in sim.items():
@@ -714,6 +734,15 @@ def _measure_all(
     results["episode_repeat"] = episodes
     for name, values in measure_episode(config, qnet, episodes, log).items():
         add_series(results, name, values)
+
+
+def _measure_memory_part(
+    results: dict[str, Any],
+    config: Config,
+    dev: torch.device,
+    repeat: int,
+    log: Callable[[str], None],
+) -> None:
     pixels = memory_pixels(config)
     log(f"memory: paper network, {pixels} px heightmap, one rotation, fresh processes ...")
     memory = measure_memory(config, dev, repeat, log)
@@ -739,8 +768,9 @@ def run_bench(
     repeat: int = 5,
     json_path: Path | None = None,
     log: Callable[[str], None] = print,
+    only: Sequence[str] | None = None,
 ) -> dict[str, Any]:
-    """Run every measurement and return (and optionally write) the results.
+    """Run the measurements and return (and optionally write) the results.
 
     Args:
         config: the preset to measure (its network, learner and work cell).
@@ -748,6 +778,8 @@ def run_bench(
         repeat: timed repetitions of each measurement.
         json_path: where to write the results as JSON (atomically), or None.
         log: receives one progress line per step.
+        only: groups of BENCH_PARTS to measure (None: all), e.g. ["decision"] for the
+            paper preset on a CPU, whose simulated episode takes many minutes.
 
     Returns:
         {"preset", "device", "machine"} strings and numbers: every SERIES name with its
@@ -761,6 +793,10 @@ def run_bench(
 
     if repeat < 1:
         raise BenchError(f"--repeat must be at least 1, got {repeat}")
+    parts = frozenset(only or BENCH_PARTS)
+    unknown = sorted(parts - set(BENCH_PARTS))
+    if unknown:
+        raise BenchError(f"--only: unknown part {unknown[0]!r}; expected {', '.join(BENCH_PARTS)}")
     dev = resolve_device(device)
     threads = bench_threads()
     previous = torch.get_num_threads()
@@ -776,7 +812,7 @@ def run_bench(
     }
     log(f"bench {config.preset} on {results['machine']}, device {dev}, {repeat} repetitions")
     try:
-        _measure_all(results, config, dev, repeat, log)
+        _measure_all(results, config, dev, repeat, log, parts)
     finally:
         torch.set_num_threads(previous)
     if json_path is not None:

@@ -587,6 +587,10 @@ def bench(
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "cpu",
     repeat: Annotated[int, typer.Option(min=1, help="Repetitions of each measurement.")] = 5,
     json_path: Annotated[Path | None, typer.Option("--json", help="Write results as JSON.")] = None,
+    only: Annotated[
+        list[str] | None,
+        typer.Option(help="Measure only these parts: decision, train, sim, memory (repeatable)."),
+    ] = None,
 ) -> None:
     """Measure decision, training-step and simulation speed, and the optimisation ratios."""
     from gsctl.bench import bench_table, run_bench
@@ -598,6 +602,7 @@ def bench(
             repeat=repeat,
             json_path=json_path,
             log=lambda text: console.print(text, highlight=False),
+            only=only,
         )
         console.print(bench_table(results))
 
@@ -637,12 +642,15 @@ def ship(
     results: Annotated[
         Path | None, typer.Option(help="Evaluation folder whose summary goes into the card.")
     ] = None,
+    full: Annotated[
+        bool, typer.Option("--full", help="Keep optimizer and counters, so it can be resumed.")
+    ] = False,
 ) -> None:
     """Write a run's weights as a deployable checkpoint with its training card."""
     from gsctl.training import ship_checkpoint
 
     with user_errors():
-        card = ship_checkpoint(run, out, results)
+        card = ship_checkpoint(run, out, results, full)
         console.print(f"wrote {out} and {card}")
 
 

@@ -418,17 +418,22 @@ def machine_description() -> dict[str, Any]:
     return {"cores": os.cpu_count(), "cpu": cpu, "torch_threads": torch.get_num_threads()}
 
 
-def ship_checkpoint(run_dir: Path, out: Path, results: Path | None = None) -> Path:
+def ship_checkpoint(
+    run_dir: Path, out: Path, results: Path | None = None, full: bool = False
+) -> Path:
     """Write a deployable checkpoint of a run and its training card (`out` with .json).
 
     The shipped file keeps the config, the weights and the progress counters, but
-    not the optimizer or replay memory (it is for evaluation, not for resuming).
+    not the optimizer or replay memory (it is for evaluation, not for resuming),
+    unless `full`: then it is the whole latest.pt, which a run folder holding the
+    same config.json and logs resumes from (without its replay memory).
 
     Args:
         run_dir: a training run folder.
         out: the .pt file to write.
         results: optional evaluation folder (summary.csv and run.json) whose
             figures go into the card.
+        full: keep the learner state (optimizer, counters, random streams).
 
     Returns:
         The card's path.
@@ -438,8 +443,11 @@ def ship_checkpoint(run_dir: Path, out: Path, results: Path | None = None) -> Pa
     run_dir = Path(run_dir)
     data = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
     progress = data["progress"]
-    shipped = {k: data[k] for k in ("format", "version", "config", "model")}
-    shipped["progress"] = {k: progress[k] for k in ("episode", "iteration", "wall_s")}
+    if full:
+        shipped = data
+    else:
+        shipped = {k: data[k] for k in ("format", "version", "config", "model")}
+        shipped["progress"] = {k: progress[k] for k in ("episode", "iteration", "wall_s")}
     save_torch(shipped, Path(out))
     rows = read_csv(run_dir / "episodes.csv")[: int(progress["episode"])]
     last = rows[-LAST_EPISODES:]
