@@ -497,6 +497,9 @@ def test_clutter(
         PresetName, typer.Option("--preset", help="Preset for heuristic/random policies.")
     ] = PresetName.lite,
     workers: Annotated[int, typer.Option(min=1, help="Parallel episode processes.")] = 1,
+    learn: Annotated[
+        bool, typer.Option("--learn", help="Test-time learning within each episode (VPG).")
+    ] = False,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
 ) -> None:
     """The paper's Table 1: min, medium, max clutter and the complicated scenarios."""
@@ -504,7 +507,7 @@ def test_clutter(
     from gsctl.scenarios import complicated_scenarios, load_scenario
 
     with user_errors():
-        spec = _policy_spec(policy, checkpoint, preset_name, device, False, False)
+        spec = _policy_spec(policy, checkpoint, preset_name, device, False, learn)
         complicated = complicated_scenarios()
         for path in complicated:
             load_scenario(path)

@@ -23,7 +23,7 @@ import multiprocessing
 import time
 import zlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -260,6 +260,62 @@ class GreedyQPolicy:
         return Decision(Action(kind, rotation, row, col), float(value), False)
 
 
+class TestTimeLearner:
+    """Greedy policy that keeps learning during evaluation, as VPG does at test time.
+
+    Every episode starts from the checkpoint's weights (so episodes stay independent
+    and reproducible whatever the worker count); within an episode each action is
+    followed by one learner update at `config.eval.learn_lr`, so an action that
+    changed nothing loses value and is not repeated forever from the same state.
+    """
+
+    def __init__(self, config: Config, qnet: Any, device: str) -> None:
+        import copy
+
+        import torch
+
+        from gsctl.training import build_learner_for
+
+        self.config = config.with_overrides(train={"lr": config.eval.learn_lr})
+        self.initial = copy.deepcopy(qnet.state_dict())
+        self.device = torch.device(device)
+        self.learner = build_learner_for(self.config, qnet, self.device)
+        self.last_q: np.ndarray | None = None
+
+    def start_episode(self) -> None:
+        """Back to the checkpoint's weights, fresh optimizer and empty replay memory."""
+
+        from gsctl.training import build_learner_for
+
+        self.learner.qnet.load_state_dict(self.initial)
+        self.learner = build_learner_for(self.config, self.learner.qnet, self.device)
+
+    def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator) -> Any:
+        """Greedy decision (epsilon 0) on the current weights."""
+        from gsctl.agents.policy import epsilon_greedy
+
+        self.last_q = self.learner.q_maps(obs)
+        return epsilon_greedy(self.last_q, 0.0, rng)
+
+    def observe(
+        self, obs: dict[str, np.ndarray], decision: Any, reward: float, next_obs: Any, done: bool
+    ) -> None:
+        """One learner update on the transition just made."""
+        from gsctl.agents.replay import Transition
+
+        self.learner.update(
+            Transition(
+                obs["color"],
+                obs["height"],
+                decision.action,
+                reward,
+                next_obs["color"],
+                next_obs["height"],
+                done,
+            )  # fmt: skip
+        )
+
+
 def load_learned(checkpoint: str, device: str = "cpu") -> tuple[Config, Any]:
     """Config and Q-network of a checkpoint, weights loaded, in eval mode."""
     import torch
@@ -293,7 +349,10 @@ def build_policy(spec: PolicySpec) -> Any:
     if spec.kind == "random":
         return RandomPolicy(spec.config)
     if spec.kind == "learned":
-        _, qnet = load_learned(spec.checkpoint, spec.device)
+        config, qnet = load_learned(spec.checkpoint, spec.device)
+        if spec.learn:
+            config = config.with_overrides(eval=asdict(spec.config.eval))
+            return TestTimeLearner(config, qnet, spec.device)
         return GreedyQPolicy(qnet)
     raise EvaluationError(f"--policy: unknown policy {spec.kind!r}; expected one of {POLICIES}")
 
@@ -317,6 +376,8 @@ def run_episode(
     rng = np.random.default_rng(job.seed)
     obs, info = env.reset(seed=job.seed, options=reset_options(job))
     objects = int(info["objects"])
+    if hasattr(policy, "start_episode"):
+        policy.start_episode()
     if hook is not None:
         hook(env, 0, obs, None, policy, 0.0, info)
     outcomes: list[Outcome] = []
@@ -334,6 +395,8 @@ def run_episode(
                 reason=str(info.get("reason", "")),
             )
         )
+        if hasattr(policy, "observe"):
+            policy.observe(obs, decision, float(reward), next_obs, bool(terminated))
         if hook is not None:
             hook(env, len(outcomes), obs, decision, policy, float(reward), info)
         obs = next_obs

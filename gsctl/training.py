@@ -142,15 +142,20 @@ def resolve_device(name: str) -> torch.device:
 
 def build_learner(config: Config, device: torch.device) -> Any:
     """The Q-network (pretrained trunks if asked) and the learner of config.train.method."""
-    from gsctl.agents.dqn import GSLearner
-    from gsctl.agents.supervised import SupervisedLearner
     from gsctl.model.qnet import QNetwork
 
     torch.manual_seed(config.train.seed)
     qnet = QNetwork(config.model, config.workspace.pixels)
     if config.train.pretrained:
         qnet.load_pretrained(config.train.pretrained)
-    qnet.to(device)
+    return build_learner_for(config, qnet.to(device), device)
+
+
+def build_learner_for(config: Config, qnet: Any, device: torch.device) -> Any:
+    """The learner of config.train.method around an existing Q-network."""
+    from gsctl.agents.dqn import GSLearner
+    from gsctl.agents.supervised import SupervisedLearner
+
     if config.train.method == "gs":
         return GSLearner(qnet, config, device)
     if config.train.method == "baseline":

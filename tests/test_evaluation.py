@@ -125,6 +125,20 @@ def test_record_and_heatmaps_of_a_learned_policy(tmp_path):
     assert frames > 1
 
 
+def test_test_time_learning_updates_within_an_episode_only(tmp_path):
+    config = smoke()
+    ckpt = _checkpoint(tmp_path, config)
+    before = ckpt.read_bytes()
+    scene = _scenario(tmp_path, "pair", [("cube", -0.08, 0.0), ("cylinder", 0.08, 0.05)])
+    spec = PolicySpec("learned", config, checkpoint=str(ckpt), learn=True)
+    jobs = plan_jobs([], [scene], 2, 3)
+    first, second = evaluate(spec, jobs)
+    assert first["actions"] >= 1 and second["actions"] >= 1
+    assert ckpt.read_bytes() == before
+    again = evaluate(spec, jobs[1:])  # each episode starts from the checkpoint's weights
+    assert _without_wall(again) == _without_wall([second])
+
+
 def test_heatmaps_need_a_learned_policy(tmp_path):
     result = runner.invoke(app, ["eval", "--policy", "random", "--heatmaps", str(tmp_path)])
     assert result.exit_code == 1 and "--heatmaps" in result.output
