@@ -175,6 +175,12 @@ def train(
     resume: Annotated[
         bool, typer.Option("--resume", help="Continue the run in --run-dir from its checkpoint.")
     ] = False,
+    init: Annotated[
+        Path | None,
+        typer.Option(
+            help="Warm start a new run from this checkpoint's weights and episode counter."
+        ),
+    ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="One log line per episode.")] = False,
     gui: Annotated[bool, typer.Option("--gui", help="Open PyBullet's window.")] = False,
     threads: Annotated[
@@ -206,6 +212,8 @@ def train(
             if not pretrained.is_file():
                 raise TrainingError(f"--pretrained: file not found: {pretrained}")
             train_over["pretrained"] = str(pretrained)
+        if init is not None:
+            train_over["init"] = str(init)
         if backbone is not None:
             from gsctl.model.backbones import TRUNK_NAMES
 
@@ -222,6 +230,8 @@ def train(
             config = config.with_overrides(sim={"gui": True})
         if resume and run_dir is None:
             raise TrainingError("--resume needs --run-dir DIR (the run to continue)")
+        if resume and init is not None:
+            raise TrainingError("--init starts a new run; it cannot be combined with --resume")
         folder = run_dir or default_run_dir(config)
         trainer = Trainer(config, folder, resume=resume, episodes=episodes)
         total = trainer.config.train.episodes

@@ -284,6 +284,8 @@ class TrainConfig:
     """Slides that change the scene earn RewardConfig.slide_changed; False is the ablation."""
     pretrained: str = ""
     """Local ImageNet state-dict file for the trunks; empty trains from scratch."""
+    init: str = ""
+    """Checkpoint whose weights and episode counter warm-start a new run; empty: none."""
     checkpoint_every: int = 50
     """Episodes between numbered checkpoints (latest.pt is written every episode)."""
     seed: int = 0

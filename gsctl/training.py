@@ -212,6 +212,8 @@ class Trainer:
         if resume:
             self._restore()
         else:
+            if config.train.init:
+                self._warm_start(Path(config.train.init))
             self.run_dir.mkdir(parents=True, exist_ok=True)
             atomic_write_text(self.run_dir / "config.json", config.to_json() + "\n")
 
@@ -264,6 +266,34 @@ class Trainer:
         self.rng.bit_generator.state = progress["rng"]
         torch.set_rng_state(progress["torch_rng"])
         self.history.extend(progress.get("history", []))
+
+    def _warm_start(self, path: Path) -> None:
+        data = load_checkpoint(path, map_location=str(self.device))
+        stored = data["config"]
+        mine = self.config.to_dict()
+        for section in ("workspace", "model"):
+            if stored.get(section) != mine[section]:
+                raise CheckpointError(
+                    f"{path}: its {section} settings differ from this run's "
+                    f"(preset {stored.get('preset')!r}); --init needs the same network"
+                )
+        if stored.get("train", {}).get("method") != self.config.train.method:
+            raise CheckpointError(
+                f"{path}: a {stored.get('train', {}).get('method')!r} checkpoint, "
+                f"not {self.config.train.method!r}"
+            )
+        try:
+            self.learner.qnet.load_state_dict(data["model"])
+        except (RuntimeError, KeyError) as exc:
+            raise CheckpointError(f"{path}: does not fit this run's network ({exc})") from None
+        if getattr(self.learner, "target_net", None) is not None:
+            self.learner.sync_target()
+        progress = data.get("progress", {})
+        self.episode = int(progress.get("episode", 0))
+        self.wall_s = float(progress.get("wall_s", 0.0))
+        self.learner.iteration = int(progress.get("iteration", 0))
+        # A fresh stream per warm start keeps the run reproducible from (seed, checkpoint).
+        self.rng = np.random.default_rng([self.config.train.seed, self.episode])
 
     def _save(self) -> None:
         progress = {

@@ -114,3 +114,40 @@ def test_sigkilled_run_resumes_without_gaps(tmp_path):
     assert saved["episode"] >= 2
     eps = [float(r["epsilon"]) for r in episodes]
     assert eps == sorted(eps, reverse=True)
+
+
+def test_init_warm_starts_a_new_run_from_a_shipped_checkpoint(tmp_path):
+    import torch
+
+    from gsctl.training import Trainer
+
+    first = tmp_path / "first"
+    args = ["train", "--preset", "smoke", "--episodes", "1", "--run-dir", str(first), "--quiet"]
+    assert runner.invoke(app, args).exit_code == 0
+    shipped = tmp_path / "policy.pt"
+    assert runner.invoke(app, ["ship", str(first), "--out", str(shipped)]).exit_code == 0
+    saved = load_checkpoint(shipped)
+
+    config = smoke().with_overrides(train={"episodes": 3, "init": str(shipped)})
+    trainer = Trainer(config, tmp_path / "second")
+    assert trainer.episode == saved["progress"]["episode"] == 1
+    assert trainer.learner.iteration == saved["progress"]["iteration"]
+    for name, tensor in trainer.learner.qnet.state_dict().items():
+        assert torch.equal(tensor, saved["model"][name]), name
+    stored = json.loads((tmp_path / "second" / "config.json").read_text())
+    assert stored["train"]["init"] == str(shipped)
+
+
+def test_init_refuses_a_checkpoint_of_another_network(tmp_path):
+    first = tmp_path / "first"
+    args = ["train", "--preset", "smoke", "--episodes", "1", "--run-dir", str(first), "--quiet"]
+    assert runner.invoke(app, args).exit_code == 0
+    other = tmp_path / "other"
+    result = runner.invoke(
+        app,
+        ["train", "--preset", "smoke", "--backbone", "res_lite", "--episodes", "2",
+         "--init", str(first / "checkpoints" / "latest.pt"), "--run-dir", str(other)],
+    )  # fmt: skip
+    assert result.exit_code == 1
+    assert "model settings differ" in result.output and "Traceback" not in result.output
+    assert not other.exists()
