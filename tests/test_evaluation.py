@@ -17,7 +17,8 @@ from gsctl.evaluation import (
     plan_jobs,
 )
 from gsctl.model.qnet import QNetwork
-from gsctl.results import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, read_csv
+from gsctl.results import read_csv, save_torch
+from gsctl.training import checkpoint_payload
 
 runner = CliRunner()
 CONTRACT_EPISODE = (
@@ -40,15 +41,7 @@ def _checkpoint(tmp_path, config):
     torch.manual_seed(0)
     qnet = QNetwork(config.model, config.workspace.pixels)
     path = tmp_path / "policy.pt"
-    torch.save(
-        {
-            "format": CHECKPOINT_FORMAT,
-            "version": CHECKPOINT_VERSION,
-            "config": config.to_dict(),
-            "model": qnet.state_dict(),
-        },
-        path,
-    )
+    save_torch(checkpoint_payload(config, qnet.state_dict(), {}, {}), path)
     return path
 
 

@@ -24,7 +24,8 @@ from gsctl.export import (
     sample_heightmaps,
 )
 from gsctl.model.qnet import QNetwork, argmax_action
-from gsctl.results import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, CheckpointError
+from gsctl.results import CheckpointError, save_torch
+from gsctl.training import checkpoint_payload
 
 TOLERANCE = 1e-4
 
@@ -50,15 +51,7 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     with torch.no_grad():
         qnet(*qnet.preprocess(color, height))
     path = tmp_path_factory.mktemp("ckpt") / "smoke.pt"
-    torch.save(
-        {
-            "format": CHECKPOINT_FORMAT,
-            "version": CHECKPOINT_VERSION,
-            "config": config.to_dict(),
-            "model": qnet.state_dict(),
-        },
-        path,
-    )
+    save_torch(checkpoint_payload(config, qnet.state_dict(), {}, {}), path)
     return path
 
 
