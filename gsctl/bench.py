@@ -28,6 +28,9 @@ same run; above 1 is better for speed ratios:
                              `bf16_q_max_abs_diff`, the largest Q difference it causes, and
                              `bf16_q_max_rel_diff`, that over the largest |Q|);
     channels_last_ratio      contiguous forward time / channels-last forward time;
+    bn_fold_ratio            forward time with eval-mode batch norms run as their own pass /
+                             folded into the preceding convolutions (`ModelConfig.fold_bn`),
+                             with `bn_fold_q_max_abs_diff`, the largest Q difference;
     memory_efficient_ratio   peak memory that one training step of the paper network adds
                              with memory-efficient DenseNet layers / without (below 1 saves;
                              the largest over `repeat` steps), `memory_standard_mb` and
@@ -75,6 +78,7 @@ from rich.table import Table
 from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, slide_direction
 from gsctl.agents.heuristic import FINGERTIP_RADIUS_M, OCCUPIED_M
 from gsctl.config import Config, ModelConfig, paper
+from gsctl.model.backbones import set_bn_folding
 from gsctl.results import atomic_write_text
 
 BENCH_OBJECTS = 10
@@ -115,6 +119,8 @@ SERIES: tuple[tuple[str, str], ...] = (
     ("bf16_q_max_abs_diff", "Q"),
     ("bf16_q_max_rel_diff", "of max |Q|"),
     ("channels_last_ratio", "x"),
+    ("bn_fold_ratio", "x"),
+    ("bn_fold_q_max_abs_diff", "Q"),
     ("memory_efficient_ratio", "x"),
     ("memory_standard_mb", "MiB"),
     ("memory_efficient_mb", "MiB"),
@@ -508,6 +514,13 @@ def measure_forward_ratios(
     cl_net = copy.deepcopy(qnet).to(memory_format=torch.channels_last)
     cl_input = color_n.contiguous(memory_format=torch.channels_last)
     out["channels_last_ratio"] = _paired(forward, lambda: forward(cl_net, cl_input), repeat, sync)
+    log("  batch-norm folding ...")
+    unfolded = copy.deepcopy(qnet)
+    set_bn_folding(unfolded, False)
+    set_bn_folding(qnet, True)
+    out["bn_fold_ratio"] = _paired(lambda: forward(unfolded), forward, repeat, sync)
+    out["bn_fold_q_max_abs_diff"] = [float((forward(unfolded) - forward()).abs().max())]
+    set_bn_folding(qnet, qnet.config.fold_bn)
     return out
 
 

@@ -236,6 +236,8 @@ class ModelConfig:
     """bf16 autocast for decisions; off: on lite it moved Q by 0.5, the argmax on 6 of 20 maps."""
     channels_last: bool = True
     """Run the FCNs in channels-last memory format (measured faster on CPU convolutions)."""
+    fold_bn: bool = True
+    """In eval mode, fold each batch norm that follows a convolution into its weights."""
 
 
 @dataclass(frozen=True)

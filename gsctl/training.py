@@ -269,18 +269,20 @@ class Trainer:
 
     def _warm_start(self, path: Path) -> None:
         data = load_checkpoint(path, map_location=str(self.device))
-        stored = data["config"]
-        mine = self.config.to_dict()
+        try:
+            # Through Config, so that fields added since the checkpoint take their defaults.
+            stored = Config.from_dict(data["config"], source=str(path))
+        except ConfigError as exc:
+            raise CheckpointError(f"{path}: not a gsctl run configuration ({exc})") from None
         for section in ("workspace", "model"):
-            if stored.get(section) != mine[section]:
+            if getattr(stored, section) != getattr(self.config, section):
                 raise CheckpointError(
                     f"{path}: its {section} settings differ from this run's "
-                    f"(preset {stored.get('preset')!r}); --init needs the same network"
+                    f"(preset {stored.preset!r}); --init needs the same network"
                 )
-        if stored.get("train", {}).get("method") != self.config.train.method:
+        if stored.train.method != self.config.train.method:
             raise CheckpointError(
-                f"{path}: a {stored.get('train', {}).get('method')!r} checkpoint, "
-                f"not {self.config.train.method!r}"
+                f"{path}: a {stored.train.method!r} checkpoint, not {self.config.train.method!r}"
             )
         try:
             self.learner.qnet.load_state_dict(data["model"])

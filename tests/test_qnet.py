@@ -12,7 +12,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from gsctl.config import ModelConfig, lite, paper, rotation_yaw_rad, smoke
-from gsctl.model.backbones import dense_lite
+from gsctl.model.backbones import dense_lite, set_bn_folding
 from gsctl.model.fcn import ActionFCN
 from gsctl.model.qnet import QNetwork, _padded_size, argmax_action
 
@@ -354,3 +354,34 @@ def test_pretrained_file_loads_into_every_trunk(tmp_path) -> None:
         for trunk in fcn.trunks():
             for key, value in trunk.state_dict().items():
                 assert torch.equal(value, reference[key]), key
+
+
+@pytest.mark.parametrize("backbone", ["dense_lite", "res_lite"])
+def test_folded_batch_norm_gives_the_same_maps_and_action(backbone: str) -> None:
+    torch.manual_seed(6)
+    net = QNetwork(small_model(backbone=backbone, width=8), 32)
+    net.train()
+    with torch.no_grad():  # running statistics away from the identity
+        for seed in range(3):
+            net(*net.preprocess(*heightmaps(32, 20 + seed, batch=2)))
+    net.eval()
+    for seed in range(4):
+        color, height = heightmaps(32, 30 + seed)
+        set_bn_folding(net, True)
+        folded = net.q_maps(color, height)
+        set_bn_folding(net, False)
+        plain = net.q_maps(color, height)
+        scale = float(np.abs(plain).max())
+        np.testing.assert_allclose(folded, plain, rtol=1e-5, atol=1e-5 * scale)
+        assert argmax_action(folded)[:4] == argmax_action(plain)[:4]
+
+
+def test_folding_leaves_training_mode_alone() -> None:
+    torch.manual_seed(7)
+    a = QNetwork(small_model(fold_bn=True), 32).train()
+    b = QNetwork(small_model(fold_bn=False), 32).train()
+    b.load_state_dict(a.state_dict())
+    inputs = a.preprocess(*heightmaps(32, 40, batch=2))
+    torch.testing.assert_close(a(*inputs), b(*inputs))
+    for name, value in a.state_dict().items():  # same running-statistics updates
+        torch.testing.assert_close(value, b.state_dict()[name], msg=name)

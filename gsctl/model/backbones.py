@@ -77,6 +77,50 @@ def _recompute_contexts() -> tuple[nullcontext, object]:
     return nullcontext(), _recomputing()
 
 
+# --- batch norm folded into convolutions at inference ---------------------------------------
+
+
+def conv_bn(conv: nn.Conv2d, norm: nn.BatchNorm2d, x: Tensor, fold: bool = True) -> Tensor:
+    """`norm(conv(x))`; folded into one convolution when `fold` and `norm` is in eval mode.
+
+    In eval mode batch norm is a fixed per-channel affine map, so it can be applied to the
+    convolution's weights (a few thousand numbers) instead of to its output (millions):
+    W' = W * s and b' = beta - mu * s (+ b * s), with s = gamma / sqrt(var + eps). The
+    folded weights are recomputed on every call, so they always follow training.
+    """
+    if not fold or norm.training:
+        return norm(conv(x))
+    scale = norm.weight * torch.rsqrt(norm.running_var + norm.eps)
+    weight = conv.weight * scale.view(-1, 1, 1, 1)
+    bias = norm.bias - norm.running_mean * scale
+    if conv.bias is not None:
+        bias = bias + conv.bias * scale
+    return F.conv2d(x, weight, bias, conv.stride, conv.padding, conv.dilation, conv.groups)
+
+
+def run_folded(modules: nn.Sequential, x: Tensor, fold: bool) -> Tensor:
+    """Run a Sequential, each convolution directly followed by a batch norm through `conv_bn`."""
+    layers = list(modules)
+    i = 0
+    while i < len(layers):
+        layer = layers[i]
+        following = layers[i + 1] if i + 1 < len(layers) else None
+        if isinstance(layer, nn.Conv2d) and isinstance(following, nn.BatchNorm2d):
+            x = conv_bn(layer, following, x, fold)
+            i += 2
+        else:
+            x = layer(x)
+            i += 1
+    return x
+
+
+def set_bn_folding(module: nn.Module, enabled: bool) -> None:
+    """Turn inference-time batch-norm folding on or off in every part of `module`."""
+    for m in module.modules():
+        if hasattr(m, "fold_bn"):
+            m.fold_bn = enabled
+
+
 class _DenseLayer(nn.Module):
     """BN-ReLU-conv1x1 (bottleneck) then BN-ReLU-conv3x3 producing `growth` new channels."""
 
@@ -94,6 +138,7 @@ class _DenseLayer(nn.Module):
             inner, growth, kernel_size=3, padding=dilation, dilation=dilation, bias=False
         )
         self.memory_efficient = memory_efficient
+        self.fold_bn = True
 
     def _bottleneck(self, *features: Tensor) -> Tensor:
         x = torch.cat(features, 1)
@@ -119,7 +164,11 @@ class _DenseLayer(nn.Module):
     def forward(self, features: list[Tensor]) -> Tensor:
         """New features (N, growth, H, W) from all previous ones (a list of (N, c_i, H, W))."""
         needs_grad = torch.is_grad_enabled() and any(f.requires_grad for f in features)
-        if self.memory_efficient and needs_grad:
+        recompute = self.memory_efficient and needs_grad
+        if self.fold_bn and not self.norm2.training and not recompute:
+            x = self.relu1(self.norm1(torch.cat(features, 1)))
+            return self.conv2(self.relu2(conv_bn(self.conv1, self.norm2, x)))
+        if recompute:
             # Pleiss et al. 2017: keep only the bottleneck output; the concatenation, BN and
             # ReLU (the memory that grows quadratically with depth) are recomputed in backward.
             bottleneck = checkpoint(
@@ -203,7 +252,12 @@ class DenseFeatures(nn.Sequential):
         super().__init__(modules)
         self.out_channels = channels
         self.stride = stem_stride * 2 ** (len(blocks) - 1)
+        self.fold_bn = True
         _init_weights(self)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """(N, 3, H, W) -> (N, out_channels, H / stride, W / stride)."""
+        return run_folded(self, x, self.fold_bn)
 
 
 def densenet121(memory_efficient: bool = False) -> DenseFeatures:
@@ -302,13 +356,15 @@ class _Bottleneck(nn.Module):
         self.bn3 = nn.BatchNorm2d(out_channels)
         self.relu = nn.ReLU(inplace=True)
         self.downsample = _downsample(in_channels, out_channels, stride)
+        self.fold_bn = True
 
     def forward(self, x: Tensor) -> Tensor:
         """(N, in, H, W) -> (N, 4 planes, H / stride, W / stride)."""
-        shortcut = x if self.downsample is None else self.downsample(x)
-        y = self.relu(self.bn1(self.conv1(x)))
-        y = self.relu(self.bn2(self.conv2(y)))
-        return self.relu(self.bn3(self.conv3(y)) + shortcut)
+        fold = self.fold_bn
+        shortcut = x if self.downsample is None else run_folded(self.downsample, x, fold)
+        y = self.relu(conv_bn(self.conv1, self.bn1, x, fold))
+        y = self.relu(conv_bn(self.conv2, self.bn2, y, fold))
+        return self.relu(conv_bn(self.conv3, self.bn3, y, fold) + shortcut)
 
 
 class _BasicBlock(nn.Module):
@@ -324,12 +380,14 @@ class _BasicBlock(nn.Module):
         self.bn2 = nn.BatchNorm2d(channels)
         self.relu = nn.ReLU(inplace=True)
         self.downsample = _downsample(in_channels, channels, stride)
+        self.fold_bn = True
 
     def forward(self, x: Tensor) -> Tensor:
         """(N, in, H, W) -> (N, channels, H / stride, W / stride)."""
-        shortcut = x if self.downsample is None else self.downsample(x)
-        y = self.relu(self.bn1(self.conv1(x)))
-        return self.relu(self.bn2(self.conv2(y)) + shortcut)
+        fold = self.fold_bn
+        shortcut = x if self.downsample is None else run_folded(self.downsample, x, fold)
+        y = self.relu(conv_bn(self.conv1, self.bn1, x, fold))
+        return self.relu(conv_bn(self.conv2, self.bn2, y, fold) + shortcut)
 
 
 class ResFeatures(nn.Module):
@@ -352,11 +410,12 @@ class ResFeatures(nn.Module):
         self.num_stages = len(stages)
         self.out_channels = out_channels
         self.stride = stride
+        self.fold_bn = True
         _init_weights(self)
 
     def forward(self, x: Tensor) -> Tensor:
         """(N, 3, H, W) -> (N, out_channels, H / stride, W / stride)."""
-        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
+        x = self.maxpool(self.relu(conv_bn(self.conv1, self.bn1, x, self.fold_bn)))
         for i in range(self.num_stages):
             x = getattr(self, f"layer{i + 1}")(x)
         return x

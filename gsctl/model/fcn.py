@@ -10,7 +10,13 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from gsctl.config import ModelConfig
-from gsctl.model.backbones import apply_state_dict, build_trunk, read_state_dict
+from gsctl.model.backbones import (
+    apply_state_dict,
+    build_trunk,
+    read_state_dict,
+    run_folded,
+    set_bn_folding,
+)
 
 DEPTH_CLONES = 3
 """The height channel is cloned to three (DDD) so the depth trunk has an RGB-shaped input."""
@@ -54,6 +60,8 @@ class ActionFCN(nn.Module):
         nn.init.zeros_(self.head.conv1.bias)
         self.stride: int = self.color_trunk.stride
         self.memory_format = torch.channels_last if model.channels_last else torch.contiguous_format
+        self.fold_bn = True
+        set_bn_folding(self, model.fold_bn)
 
     @property
     def depth(self) -> bool:
@@ -76,7 +84,7 @@ class ActionFCN(nn.Module):
             ddd = height.expand(-1, DEPTH_CLONES, -1, -1)
             ddd = ddd.contiguous(memory_format=self.memory_format)
             features = torch.cat([features, self.depth_trunk(ddd)], 1)
-        q = self.head(features)
+        q = run_folded(self.head, features, self.fold_bn)
         if q.dtype in _LOW_PRECISION:
             # Upsampling and the inverse rotation need full-precision coordinates.
             q = q.float()
