@@ -6,6 +6,7 @@ from gsctl.results import (
     CheckpointError,
     CsvLog,
     atomic_write_text,
+    atomic_write_with,
     load_checkpoint,
     read_csv,
     write_csv,
@@ -18,6 +19,18 @@ def test_atomic_write_leaves_no_temporary_files(tmp_path):
     atomic_write_text(target, "again")
     assert target.read_text() == "again"
     assert [p.name for p in target.parent.iterdir()] == ["file.txt"]
+
+
+def test_atomic_files_get_the_permissions_of_a_plain_open(tmp_path):
+    plain = tmp_path / "plain.txt"
+    plain.write_text("x")
+    atomic = tmp_path / "atomic.txt"
+    atomic_write_text(atomic, "x")
+    written = tmp_path / "written.bin"
+    atomic_write_with(written, lambda tmp: tmp.write_bytes(b"x"))
+    mode = plain.stat().st_mode & 0o777
+    assert atomic.stat().st_mode & 0o777 == mode
+    assert written.stat().st_mode & 0o777 == mode
 
 
 def test_csv_formats_bools_nan_and_missing_as_documented(tmp_path):
