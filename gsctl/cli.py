@@ -156,6 +156,7 @@ def train(
         int | None, typer.Option(min=1, help="Objects per training clutter.")
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the whole run.")] = 0,
+    lr: Annotated[float | None, typer.Option(help="SGD learning rate, above 0 (preset's).")] = None,
     no_slide_rewards: Annotated[
         bool, typer.Option("--no-slide-rewards", help="Slides earn 0 (ablation).")
     ] = False,
@@ -204,6 +205,10 @@ def train(
             train_over["epsilon_decay_episodes"] = episodes
         if objects is not None:
             train_over["objects"] = objects
+        if lr is not None:
+            if not lr > 0:
+                raise ConfigError(f"--lr: expected a learning rate above 0, got {lr}")
+            train_over["lr"] = lr
         if no_slide_rewards:
             train_over["slide_rewards"] = False
         if double_q:

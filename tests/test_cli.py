@@ -1,5 +1,7 @@
 """The command line through typer's CliRunner: commands exist, bad input is one line + exit 1."""
 
+import json
+
 from typer.testing import CliRunner
 
 from gsctl.cli import app
@@ -89,3 +91,13 @@ def test_bad_scenario_file_is_refused_by_name(tmp_path):
     assert not out.exists()
     result = runner.invoke(app, ["scenario", "check", str(bad)])
     _one_line_error(result, "bad.toml")
+
+
+def test_train_lr_sets_the_learning_rate_and_refuses_zero(tmp_path):
+    run = tmp_path / "run"
+    args = ["train", "--preset", "smoke", "--episodes", "1", "--run-dir", str(run), "--quiet"]
+    result = runner.invoke(app, [*args, "--lr", "0"])
+    assert result.exit_code == 1 and "--lr" in result.output and not run.exists()
+    result = runner.invoke(app, [*args, "--lr", "0.02"])
+    assert result.exit_code == 0, result.output
+    assert json.loads((run / "config.json").read_text())["train"]["lr"] == 0.02
