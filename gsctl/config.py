@@ -408,8 +408,11 @@ def lite() -> Config:
           activations (16 MB with it), and recomputing made the step about 35% slower
           (46 vs 33 ms);
         - fewer episodes (600), with epsilon decaying over them;
-        - lr 1e-3 instead of 1e-2, a conservative step for small trunks trained from
-          scratch on batches of 3 samples (not yet tuned against 1e-2);
+        - lr 1e-3 instead of 1e-2, for small trunks trained from scratch on batches of 3
+          samples. Measured from the same episode-231 weights over the same training
+          scenes (seed 0): lr 1e-2 placed fewer objects per action in 17 of 22 paired
+          episodes (training success 0.152 against 0.268), and lr 3e-4 did no better
+          over 112 paired episodes (0.347 against 0.363, difference 0.016 +- 0.017 s.e.);
         - a replay memory of 2000 transitions (about 60 KB each at 112 px), so that the
           memory saved beside every episode's checkpoint stays near 120 MB.
     """
