@@ -316,6 +316,17 @@ class TestTimeLearner:
         )
 
 
+def checkpoint_config(data: dict[str, Any], checkpoint: str | Path) -> Config:
+    """The Config stored in a loaded checkpoint (fields added since it was saved take their
+    defaults); a config that does not parse raises CheckpointError naming the file."""
+    from gsctl.results import CheckpointError
+
+    try:
+        return Config.from_dict(data["config"], source=f"{checkpoint}: config")
+    except ConfigError as exc:
+        raise CheckpointError(str(exc)) from None
+
+
 def load_learned(checkpoint: str, device: str = "cpu") -> tuple[Config, Any]:
     """Config and Q-network of a checkpoint, weights loaded, in eval mode."""
     import torch
@@ -324,10 +335,7 @@ def load_learned(checkpoint: str, device: str = "cpu") -> tuple[Config, Any]:
     from gsctl.results import CheckpointError, load_checkpoint
 
     data = load_checkpoint(Path(checkpoint), map_location=device)
-    try:
-        config = Config.from_dict(data["config"], source=f"{checkpoint}: config")
-    except ConfigError as exc:
-        raise CheckpointError(str(exc)) from None
+    config = checkpoint_config(data, checkpoint)
     qnet = QNetwork(config.model, config.workspace.pixels)
     try:
         qnet.load_state_dict(data["model"])

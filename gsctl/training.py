@@ -31,7 +31,7 @@ import torch
 
 from gsctl.actions import Outcome
 from gsctl.config import Config, ConfigError
-from gsctl.evaluation import episode_metrics, episode_seed
+from gsctl.evaluation import checkpoint_config, episode_metrics, episode_seed
 from gsctl.results import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_VERSION,
@@ -269,11 +269,7 @@ class Trainer:
 
     def _warm_start(self, path: Path) -> None:
         data = load_checkpoint(path, map_location=str(self.device))
-        try:
-            # Through Config, so that fields added since the checkpoint take their defaults.
-            stored = Config.from_dict(data["config"], source=str(path))
-        except ConfigError as exc:
-            raise CheckpointError(f"{path}: not a gsctl run configuration ({exc})") from None
+        stored = checkpoint_config(data, path)
         for section in ("workspace", "model"):
             if getattr(stored, section) != getattr(self.config, section):
                 raise CheckpointError(

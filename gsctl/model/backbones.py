@@ -140,7 +140,8 @@ class _DenseLayer(nn.Module):
         self.memory_efficient = memory_efficient
         self.fold_bn = True
 
-    def _bottleneck(self, *features: Tensor) -> Tensor:
+    def _normed(self, *features: Tensor) -> Tensor:
+        """ReLU(norm1(concatenation)), the input of the 1x1 bottleneck convolution."""
         x = torch.cat(features, 1)
         if getattr(_recompute_state, "active", False) and self.norm1.training:
             # The recomputation must not count the batch in the running statistics a
@@ -159,16 +160,15 @@ class _DenseLayer(nn.Module):
             )
         else:
             x = self.norm1(x)
-        return self.conv1(self.relu1(x))
+        return self.relu1(x)
+
+    def _bottleneck(self, *features: Tensor) -> Tensor:
+        return self.conv1(self._normed(*features))
 
     def forward(self, features: list[Tensor]) -> Tensor:
         """New features (N, growth, H, W) from all previous ones (a list of (N, c_i, H, W))."""
         needs_grad = torch.is_grad_enabled() and any(f.requires_grad for f in features)
-        recompute = self.memory_efficient and needs_grad
-        if self.fold_bn and not self.norm2.training and not recompute:
-            x = self.relu1(self.norm1(torch.cat(features, 1)))
-            return self.conv2(self.relu2(conv_bn(self.conv1, self.norm2, x)))
-        if recompute:
+        if self.memory_efficient and needs_grad:
             # Pleiss et al. 2017: keep only the bottleneck output; the concatenation, BN and
             # ReLU (the memory that grows quadratically with depth) are recomputed in backward.
             bottleneck = checkpoint(
@@ -178,9 +178,10 @@ class _DenseLayer(nn.Module):
                 context_fn=_recompute_contexts,
                 preserve_rng_state=False,
             )
+            y = self.norm2(bottleneck)
         else:
-            bottleneck = self._bottleneck(*features)
-        return self.conv2(self.relu2(self.norm2(bottleneck)))
+            y = conv_bn(self.conv1, self.norm2, self._normed(*features), self.fold_bn)
+        return self.conv2(self.relu2(y))
 
 
 class _DenseBlock(nn.ModuleDict):
