@@ -559,6 +559,9 @@ def compare(
         Path | None, typer.Option(help="ImageNet state dict for the pretrained side.")
     ] = None,
     jobs: Annotated[int, typer.Option(min=1, help="Variants trained in parallel.")] = 1,
+    no_eval: Annotated[
+        bool, typer.Option("--no-eval", help="Compare the training curves only (no evaluation).")
+    ] = False,
 ) -> None:
     """Train and evaluate variants side by side (G&S, baseline, ResNet, ablations)."""
     from gsctl.compare import run_compare
@@ -576,6 +579,7 @@ def compare(
             pretrained=str(pretrained) if pretrained else "",
             jobs=jobs,
             log=lambda text: console.print(text, highlight=False),
+            evaluate_variants=not no_eval,
         )
         console.print(table)
         console.print(f"wrote {folder}")

@@ -28,8 +28,11 @@ Outputs in OUT (all written atomically):
                  CURVE_WINDOW episodes), success_rate_raw, grasp_success_raw;
     curves.png   training success rate against episode, one line per learned variant
                  (the paper's Figures 12-15);
+    training.csv variant, episodes trained, window_first, window_last, success_rate,
+                 grasp_success (raw training rates averaged over the last CURVE_WINDOW
+                 episodes every run has logged: the runs at equal budget), run;
     table.csv    variant, then gsctl.evaluation.SUMMARY_COLUMNS (one row per variant and
-                 category), then policy, train_episodes, run;
+                 category), then policy, train_episodes, run (not with --no-eval);
     eval/<variant>/episodes.csv and summary.csv   the evaluation episodes;
     compare.json the settings: variants, preset, seeds, budgets, run folders.
 """
@@ -80,6 +83,16 @@ POLL_S = 0.2
 """How often the parent collects progress lines from parallel training processes, seconds."""
 TABLE_EXTRA: tuple[str, ...] = ("policy", "train_episodes", "run")
 """table.csv columns after the summary columns."""
+TRAINING_COLUMNS: tuple[str, ...] = (
+    "variant",
+    "episodes",
+    "window_first",
+    "window_last",
+    "success_rate",
+    "grasp_success",
+    "run",
+)
+"""training.csv columns."""
 CURVE_COLUMNS: tuple[str, ...] = (
     "variant",
     "episode",
@@ -261,10 +274,13 @@ def match_runs(
 
 
 def _episodes_done(run_dir: Path) -> int:
+    """Episodes trained: one past the last logged episode number (a warm-started run's log
+    begins at the episode it started from)."""
     from gsctl.results import read_csv
 
     path = run_dir / "episodes.csv"
-    return len(read_csv(path)) if path.is_file() else 0
+    rows = read_csv(path) if path.is_file() else []
+    return int(rows[-1]["episode"]) + 1 if rows else 0
 
 
 def _check_existing(learned: Learned) -> bool:
@@ -430,6 +446,54 @@ def write_curves(out: Path, learned: Sequence[Learned]) -> list[dict]:
     return rows
 
 
+def _mean(values: Sequence[float]) -> float:
+    kept = [v for v in values if not math.isnan(v)]
+    return sum(kept) / len(kept) if kept else math.nan
+
+
+def training_rows(curves: Sequence[Mapping[str, Any]], runs: Mapping[str, Path]) -> list[dict]:
+    """training.csv rows: every run's raw training rates averaged over one shared window.
+
+    The window is the last CURVE_WINDOW episode numbers that every run has logged, so runs
+    of different lengths (or a warm-started log that begins late) are compared at equal
+    training budget. With no shared episode the window columns stay empty.
+
+    Args:
+        curves: curves.csv rows (`curve_rows` output) of all runs.
+        runs: variant -> run folder, in report order.
+    """
+    episodes = {v: {int(r["episode"]) for r in curves if r["variant"] == v} for v in runs}
+    shared = sorted(set.intersection(*episodes.values())) if episodes else []
+    window = set(shared[-CURVE_WINDOW:])
+    rows = []
+    for variant, run_dir in runs.items():
+        mine = [r for r in curves if r["variant"] == variant and int(r["episode"]) in window]
+        rows.append(
+            {
+                "variant": variant,
+                "episodes": _episodes_done(run_dir),
+                "window_first": min(window) if window else "",
+                "window_last": max(window) if window else "",
+                "success_rate": _mean([r["success_rate_raw"] for r in mine]),
+                "grasp_success": _mean([r["grasp_success_raw"] for r in mine]),
+                "run": str(run_dir),
+            }
+        )
+    return rows
+
+
+def training_table(rows: Sequence[Mapping[str, Any]]) -> Table:
+    """Variant x (episodes trained, shared window, success rate / grasp success over it)."""
+    first = rows[0]["window_first"] if rows else ""
+    last = rows[0]["window_last"] if rows else ""
+    table = Table(title=f"training success rate / grasp success, episodes {first}-{last}")
+    for name in ("variant", "episodes", "success / grasp"):
+        table.add_column(name, justify="left" if name == "variant" else "right")
+    for row in rows:
+        table.add_row(row["variant"], str(row["episodes"]), _cell(row))
+    return table
+
+
 def _cell(row: Mapping[str, Any] | None) -> str:
     if row is None:
         return "-"
@@ -466,6 +530,7 @@ def run_compare(
     jobs: int,
     log: Callable[[str], None],
     categories: Sequence[str] | None = None,
+    evaluate_variants: bool = True,
 ) -> Table:
     """Train the learned variants, evaluate every variant, write the comparison files.
 
@@ -482,9 +547,12 @@ def run_compare(
         jobs: variants trained (and evaluation processes run) in parallel.
         log: receives progress lines.
         categories: evaluation categories (default gsctl.evaluation.CATEGORIES).
+        evaluate_variants: False compares training only: no evaluation, no table.csv,
+            and the floors (which do not train) are left out.
 
     Returns:
-        A rich table, variant x category: success rate / grasp success.
+        A rich table, variant x category: success rate / grasp success (without
+        evaluation: the training.csv table).
 
     Raises:
         CompareError: bad variants or --from folders (see `check_variants`, `match_runs`).
@@ -493,6 +561,8 @@ def run_compare(
     from gsctl.results import atomic_write_text, write_csv
 
     names = check_variants(variants, pretrained)
+    if not evaluate_variants and all(v in FLOORS for v in names):
+        raise CompareError("--no-eval compares training curves: name at least one learned variant")
     if pretrained and not Path(pretrained).is_file():
         raise CompareError(f"--pretrained: file not found: {pretrained}")
     out = Path(out)
@@ -518,7 +588,29 @@ def run_compare(
             learned.append(Learned(variant, variant_cfg, out / "runs" / variant, reused=False))
     train_variants([item for item in learned if not item.reused], jobs, log)
 
+    curves = write_curves(out, learned)
+    training = training_rows(curves, {item.variant: item.run_dir for item in learned})
+    write_csv(out / "training.csv", TRAINING_COLUMNS, training)
     eval_seed = config.eval.seed + seed
+    settings = {
+        "variants": names,
+        "preset": config.preset,
+        "seed": seed,
+        "eval_seed": eval_seed if evaluate_variants else None,
+        "episodes": episodes if episodes is not None else config.train.episodes,
+        "eval_episodes": eval_episodes if evaluate_variants else 0,
+        "categories": chosen if evaluate_variants else [],
+        "pretrained": pretrained,
+        "runs": {item.variant: str(item.run_dir) for item in learned},
+        "reused": [item.variant for item in learned if item.reused],
+    }
+    if not evaluate_variants:
+        skipped = [v for v in names if v in FLOORS]
+        if skipped:
+            log(f"not evaluating, so {', '.join(skipped)} (no training) left out")
+        atomic_write_text(out / "compare.json", json.dumps(settings, indent=2) + "\n")
+        return training_table(training)
+
     complicated: list[Path] = []
     if "complicated" in chosen:
         from gsctl.scenarios import complicated_scenarios
@@ -554,19 +646,6 @@ def run_compare(
     from gsctl.evaluation import SUMMARY_COLUMNS
 
     write_csv(out / "table.csv", ("variant", *SUMMARY_COLUMNS, *TABLE_EXTRA), table_rows)
-    write_curves(out, learned)
-    settings = {
-        "variants": names,
-        "preset": config.preset,
-        "seed": seed,
-        "eval_seed": eval_seed,
-        "episodes": episodes if episodes is not None else config.train.episodes,
-        "eval_episodes": eval_episodes,
-        "categories": chosen,
-        "pretrained": pretrained,
-        "runs": {item.variant: str(item.run_dir) for item in learned},
-        "reused": [item.variant for item in learned if item.reused],
-    }
     atomic_write_text(out / "compare.json", json.dumps(settings, indent=2) + "\n")
     return results_table(
         summaries,

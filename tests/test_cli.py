@@ -101,3 +101,12 @@ def test_train_lr_sets_the_learning_rate_and_refuses_zero(tmp_path):
     result = runner.invoke(app, [*args, "--lr", "0.02"])
     assert result.exit_code == 0, result.output
     assert json.loads((run / "config.json").read_text())["train"]["lr"] == 0.02
+
+
+def test_compare_no_eval_without_a_learned_variant_is_refused(tmp_path):
+    out = tmp_path / "cmp"
+    result = runner.invoke(
+        app, ["compare", "heuristic", "--preset", "smoke", "--no-eval", "--out", str(out)]
+    )
+    _one_line_error(result, "--no-eval", "learned variant")
+    assert not out.exists()

@@ -13,15 +13,17 @@ import torch
 from gsctl.compare import (
     CURVE_COLUMNS,
     TABLE_EXTRA,
+    TRAINING_COLUMNS,
     CompareError,
     curve_rows,
     match_runs,
     run_compare,
+    training_rows,
     variant_config,
 )
 from gsctl.config import paper, smoke
 from gsctl.evaluation import SUMMARY_COLUMNS
-from gsctl.results import read_csv
+from gsctl.results import read_csv, write_csv
 
 LEARNED = ("gs", "baseline", "resnet", "no-slide-rewards", "no-pretrained", "no-depth")
 
@@ -158,6 +160,28 @@ def test_curve_rows_average_and_keep_the_raw_values() -> None:
     assert set(rows[0]) == set(CURVE_COLUMNS)
 
 
+def test_training_rows_compare_at_the_last_shared_episodes(tmp_path: Path) -> None:
+    # A warm-started log begins at episode 100; the other run stops at episode 159.
+    warm = [
+        {"episode": str(e), "success_rate": "1", "grasp_success": "0.5"} for e in range(100, 300)
+    ]
+    short = [
+        {"episode": str(e), "success_rate": str(e % 2), "grasp_success": ""} for e in range(160)
+    ]
+    runs = {"gs": tmp_path / "gs", "baseline": tmp_path / "baseline"}
+    for run_dir, rows in ((runs["gs"], warm), (runs["baseline"], short)):
+        run_dir.mkdir()
+        write_csv(run_dir / "episodes.csv", ("episode", "success_rate", "grasp_success"), rows)
+    curves = curve_rows("gs", warm, 50) + curve_rows("baseline", short, 50)
+    gs, baseline = training_rows(curves, runs)
+    assert set(gs) == set(TRAINING_COLUMNS)
+    assert (gs["episodes"], baseline["episodes"]) == (300, 160)
+    assert (gs["window_first"], gs["window_last"]) == (110, 159)
+    assert (baseline["window_first"], baseline["window_last"]) == (110, 159)
+    assert gs["success_rate"] == 1.0 and gs["grasp_success"] == 0.5
+    assert baseline["success_rate"] == 0.5 and math.isnan(baseline["grasp_success"])
+
+
 @pytest.fixture(scope="module")
 def compared(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object, list[str]]:
     """gs, baseline and heuristic on the smoke preset, one training and one eval episode."""
@@ -227,3 +251,38 @@ def test_from_reuses_a_run_without_training(
     again = read_csv(out / "eval" / "gs" / "episodes.csv")[0]
     first_row = read_csv(first / "eval" / "gs" / "episodes.csv")[0]
     assert again["seed"] == first_row["seed"] and again["actions"] == first_row["actions"]
+
+
+def test_no_eval_compares_training_only(
+    compared: tuple[Path, object, list[str]], tmp_path: Path
+) -> None:
+    first, _, _ = compared
+    runs = [first / "runs" / "gs", first / "runs" / "baseline"]
+    out = tmp_path / "curves-only"
+    lines: list[str] = []
+    table = run_compare(
+        ["gs", "baseline", "heuristic"],
+        smoke(),
+        1,
+        1,
+        0,
+        out,
+        runs,
+        "",
+        1,
+        lines.append,
+        evaluate_variants=False,
+    )
+    assert not (out / "table.csv").exists() and not (out / "eval").exists()
+    rows = read_csv(out / "training.csv")
+    assert [(r["variant"], r["episodes"], r["window_first"]) for r in rows] == [
+        ("gs", "1", "0"),
+        ("baseline", "1", "0"),
+    ]
+    assert (out / "curves.csv").is_file() and (out / "compare.json").is_file()
+    assert table.row_count == 2
+    assert any("heuristic" in line and "left out" in line for line in lines)
+    with pytest.raises(CompareError, match="--no-eval"):
+        run_compare(
+            ["heuristic"], smoke(), 1, 1, 0, out, [], "", 1, lines.append, evaluate_variants=False
+        )
