@@ -486,7 +486,8 @@ def training_table(rows: Sequence[Mapping[str, Any]]) -> Table:
     """Variant x (episodes trained, shared window, success rate / grasp success over it)."""
     first = rows[0]["window_first"] if rows else ""
     last = rows[0]["window_last"] if rows else ""
-    table = Table(title=f"training success rate / grasp success, episodes {first}-{last}")
+    span = f"episodes {first}-{last}" if first != "" else "no episode every run has logged"
+    table = Table(title=f"training success rate / grasp success, {span}")
     for name in ("variant", "episodes", "success / grasp"):
         table.add_column(name, justify="left" if name == "variant" else "right")
     for row in rows:
