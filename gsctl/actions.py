@@ -57,10 +57,18 @@ class Outcome:
     """The heightmap changed by more than the change threshold."""
     reason: str = ""
     """Why the primitive failed or stopped early; empty when it ran as planned."""
+    lost: int = 0
+    """Objects that left the workspace during the primitive (removed from the scene)."""
 
 
 def reward(outcome: Outcome, rewards: RewardConfig, slide_rewards: bool = True) -> float:
-    """The paper's reward for one outcome: 1 placed, 0.8 grasped, 0.5 changing slide, else 0."""
+    """The paper's reward for one outcome: 1 placed, 0.8 grasped, 0.5 changing slide, else 0.
+
+    With `rewards.lost_fails`, an action that lost an object out of the workspace earns
+    `failed` whatever else it did.
+    """
+    if outcome.lost and rewards.lost_fails:
+        return rewards.failed
     if outcome.kind == GRASP:
         if outcome.placed:
             return rewards.placed
@@ -70,6 +78,14 @@ def reward(outcome: Outcome, rewards: RewardConfig, slide_rewards: bool = True) 
     if outcome.changed and slide_rewards:
         return rewards.slide_changed
     return rewards.failed
+
+
+def succeeded(outcome: Outcome, rewards: RewardConfig) -> bool:
+    """Whether the primitive did its job: a grasp placed its object, a slide changed the
+    scene, and (with `rewards.lost_fails`) no object left the workspace."""
+    if outcome.lost and rewards.lost_fails:
+        return False
+    return outcome.placed if outcome.kind == GRASP else outcome.changed
 
 
 def pixel_to_xy(row: float, col: float, ws: WorkspaceConfig) -> tuple[float, float]:

@@ -75,6 +75,13 @@ RESNET_TRUNKS: dict[str, str] = {
     "res_lite": "res_lite",
 }
 """The ResNet-style trunk that stands in for each preset trunk in the `resnet` variant."""
+NOTED_DIFFERENCES: tuple[tuple[str, str], ...] = (
+    ("train", "seed"),
+    ("train", "objects"),
+    ("train", "episodes"),
+    ("rewards", "lost_fails"),
+)
+"""(section, field) of a --from run's config that the log notes when it differs."""
 CURVE_WINDOW = 50
 """Episodes in the moving averages of curves.csv and curves.png."""
 LOG_FRACTION = 10
@@ -579,9 +586,10 @@ def run_compare(
             learned.append(Learned(variant, stored, given[variant], reused=True))
             log(f"{variant}: using {given[variant]} ({_episodes_done(given[variant])} episodes)")
             differ = [
-                f"{key} {getattr(stored.train, key)} (not {getattr(variant_cfg.train, key)})"
-                for key in ("seed", "objects", "episodes")
-                if getattr(stored.train, key) != getattr(variant_cfg.train, key)
+                f"{key} {getattr(getattr(stored, part), key)} "
+                f"(not {getattr(getattr(variant_cfg, part), key)})"
+                for part, key in NOTED_DIFFERENCES
+                if getattr(getattr(stored, part), key) != getattr(getattr(variant_cfg, part), key)
             ]
             if differ:
                 log(f"  note: that run differs from this compare in {', '.join(differ)}")

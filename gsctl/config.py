@@ -206,6 +206,9 @@ class RewardConfig:
     """A slide that changed the scene; 0 with --no-slide-rewards."""
     failed: float = 0.0
     """Anything else."""
+    lost_fails: bool = True
+    """An action after which an object has left the workspace earns `failed`: a fault, as
+    the sensors can no longer see the object, whatever else the action did."""
 
 
 @dataclass(frozen=True)

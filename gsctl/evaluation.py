@@ -401,6 +401,7 @@ def run_episode(
                 dropped=bool(info["dropped"]),
                 changed=bool(info["changed"]),
                 reason=str(info.get("reason", "")),
+                lost=int(info.get("lost", 0)),
             )
         )
         if hasattr(policy, "observe"):

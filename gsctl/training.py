@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from gsctl.actions import Outcome
+from gsctl.actions import Outcome, succeeded
 from gsctl.config import Config, ConfigError
 from gsctl.evaluation import checkpoint_config, episode_metrics, episode_seed
 from gsctl.results import (
@@ -340,6 +340,7 @@ class Trainer:
                 dropped=bool(info["dropped"]),
                 changed=bool(info["changed"]),
                 reason=str(info.get("reason", "")),
+                lost=int(info.get("lost", 0)),
             )
             outcomes.append(outcome)
             transition = Transition(
@@ -350,7 +351,7 @@ class Trainer:
                 next_color=next_obs["color"],
                 next_height=next_obs["height"],
                 done=bool(terminated),
-                success=outcome.placed if action.kind == 0 else outcome.changed,
+                success=succeeded(outcome, cfg.rewards),
             )
             progress = self.episode / max(1, cfg.train.episodes)
             loss = float(self.learner.update(transition, progress))

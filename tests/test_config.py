@@ -16,6 +16,7 @@ from gsctl.actions import (
     pixel_to_xy,
     reward,
     slide_direction,
+    succeeded,
     xy_to_pixel,
 )
 from gsctl.config import (
@@ -82,6 +83,19 @@ def test_rewards_follow_the_papers_scheme():
     assert reward(Outcome(LEFT_SLIDE, changed=True), r) == 0.5
     assert reward(Outcome(RIGHT_SLIDE, changed=True), r, slide_rewards=False) == 0.0
     assert reward(Outcome(RIGHT_SLIDE), r) == 0.0
+
+
+def test_an_action_that_loses_an_object_fails():
+    r = RewardConfig()
+    pushed_out = Outcome(LEFT_SLIDE, changed=True, lost=1)
+    placed_but_knocked_out = Outcome(GRASP, grasped=True, placed=True, lost=1)
+    assert reward(pushed_out, r) == 0.0 and not succeeded(pushed_out, r)
+    assert reward(placed_but_knocked_out, r) == 0.0 and not succeeded(placed_but_knocked_out, r)
+    assert succeeded(Outcome(LEFT_SLIDE, changed=True), r)
+    assert succeeded(Outcome(GRASP, grasped=True, placed=True), r)
+    assert not succeeded(Outcome(GRASP, grasped=True, dropped=True), r)
+    old_rule = RewardConfig(lost_fails=False)
+    assert reward(pushed_out, old_rule) == 0.5 and succeeded(pushed_out, old_rule)
 
 
 def test_changed_area_is_in_square_metres_at_any_resolution():

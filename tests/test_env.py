@@ -19,6 +19,7 @@ INFO_KEYS = {
     "dropped",
     "changed",
     "reason",
+    "lost",
     "objects",
     "objects_left",
     "objects_removed",
@@ -138,6 +139,22 @@ def test_unreachable_pixel_pose_fails_with_reason():
         obs, value, terminated, truncated, info = env.step(Action(GRASP, 0, row, col))
         assert value == 0.0 and not terminated
         assert "unreachable" in info["reason"]
+        assert info["objects_left"] == 1
+    finally:
+        env.close()
+
+
+def test_an_object_pushed_out_of_the_workspace_fails_the_slide():
+    env = _lite_env()
+    try:
+        edge = env.config.workspace.half - 0.024  # the cube's centre 2.4 cm inside the edge
+        specs = [ObjectSpec("cube", (edge, 0.0, 0.0)), ObjectSpec("cube", (-0.1, -0.1, 0.0))]
+        env.reset(seed=0, options={"specs": specs})
+        row, col = _pixel(env, edge - 0.045, 0.0)
+        _, value, terminated, _, info = env.step(Action(RIGHT_SLIDE, 0, row, col))
+        assert info["lost"] == 1 and info["objects_removed"] == 1, info["reason"]
+        assert info["changed"] and value == 0.0 and not terminated
+        assert "left the workspace" in info["reason"]
         assert info["objects_left"] == 1
     finally:
         env.close()

@@ -18,6 +18,7 @@ actions give the same heightmaps.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -157,7 +158,8 @@ class GraspSlideEnv(gym.Env):
 
         Returns:
             (observation, reward, terminated, truncated, info). info: grasped, placed,
-            dropped, changed (bools), reason (str), objects (at reset), objects_left,
+            dropped, changed (bools), reason (str), lost (objects that left the workspace
+            during this action; the action then fails), objects (at reset), objects_left,
             objects_removed (lost outside the workspace this episode), placed_total,
             sim_seconds and physics_steps (this action), action_cap.
         """
@@ -168,7 +170,14 @@ class GraspSlideEnv(gym.Env):
             outcome = grasp(self.cell, point, yaw)
         else:
             outcome = slide(self.cell, point, yaw, action.kind)
+        lost_before = self.cell.lost_total
         self.cell.remove_lost()
+        lost = self.cell.lost_total - lost_before
+        if lost:
+            left = f"{lost} object{'s' if lost > 1 else ''} left the workspace"
+            outcome = replace(
+                outcome, lost=lost, reason="; ".join(r for r in (outcome.reason, left) if r)
+            )
         color, height = self.cell.observe()
         self._actions += 1
         self._no_change = 0 if outcome.changed else self._no_change + 1
@@ -187,6 +196,7 @@ class GraspSlideEnv(gym.Env):
             "dropped": outcome.dropped,
             "changed": outcome.changed,
             "reason": outcome.reason,
+            "lost": outcome.lost,
             "objects": self._objects,
             "objects_left": len(self.cell.objects()),
             "objects_removed": self.cell.lost_total,
