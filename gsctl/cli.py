@@ -600,7 +600,11 @@ def export(
 
     with user_errors():
         manifest = export_checkpoint(checkpoint or DEFAULT_CHECKPOINT, export_format.value, out)
-        console.print(f"wrote {out} and {manifest}")
+        check = json.loads(manifest.read_text())["export_check"]
+        console.print(
+            f"wrote {out} and {manifest} (against PyTorch: max |dQ| "
+            f"{check['max_abs_diff']:.3g}, tolerance {check['tolerance']:g})"
+        )
 
 
 @app.command()
