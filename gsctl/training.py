@@ -298,6 +298,7 @@ class Trainer:
             "episode": self.episode,
             "iteration": int(self.learner.iteration),
             "wall_s": self.wall_s,
+            "torch_threads": torch.get_num_threads(),
             "rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
             "history": list(self.history),
@@ -437,7 +438,7 @@ LAST_EPISODES = 100
 
 
 def machine_description() -> dict[str, Any]:
-    """Cores and CPU model of this machine, for training cards and benchmarks."""
+    """Cores and CPU model of this machine (and torch's threads here), for training cards."""
     import os
     import platform
 
@@ -490,6 +491,14 @@ def ship_checkpoint(
         values = [float(r[key]) for r in last if r.get(key) not in ("", None)]
         return float(np.mean(values)) if values else None
 
+    # The training process's thread count, not this one's; older checkpoints did not record it.
+    machine = machine_description()
+    machine.pop("torch_threads")
+    if "torch_threads" in progress:
+        machine["torch_threads"] = int(progress["torch_threads"])
+    # config.json is what a resume trains with (it may record fields the checkpoint predates).
+    config_path = run_dir / "config.json"
+    config = json.loads(config_path.read_text()) if config_path.is_file() else data["config"]
     card: dict[str, Any] = {
         "checkpoint": Path(out).name,
         "preset": data["config"]["preset"],
@@ -498,7 +507,7 @@ def ship_checkpoint(
         "episodes_trained": int(progress["episode"]),
         "iterations_trained": int(progress["iteration"]),
         "wall_clock_hours": round(float(progress["wall_s"]) / 3600.0, 3),
-        "machine": machine_description(),
+        "machine": machine,
         "final_training": {
             "episodes_averaged": len(last),
             "success_rate": mean("success_rate"),
@@ -506,7 +515,7 @@ def ship_checkpoint(
             "completion": mean("completed"),
         },
         "run_dir": str(run_dir),
-        "config": data["config"],
+        "config": config,
     }
     if results is not None:
         results = Path(results)

@@ -66,6 +66,8 @@ def test_smoke_train_writes_every_file(tmp_path):
     card = json.loads(shipped.with_suffix(".json").read_text())
     assert card["episodes_trained"] == 2 and card["iterations_trained"] == len(steps)
     assert card["preset"] == "smoke" and card["machine"]["cores"] >= 1
+    assert card["machine"]["torch_threads"] == ckpt["progress"]["torch_threads"] >= 1
+    assert card["config"] == config
     config, qnet = load_learned(str(shipped))
     assert config == smoke().with_overrides(
         train={"episodes": 2, "epsilon_decay_episodes": 2, "device": "auto"}
