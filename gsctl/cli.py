@@ -139,9 +139,10 @@ def main(
 
 @app.command()
 def train(
-    preset_name: Annotated[PresetName, typer.Option("--preset", help="Configuration preset.")] = (
-        PresetName.lite
-    ),
+    preset_name: Annotated[
+        PresetName | None,
+        typer.Option("--preset", help="Configuration preset (lite; with --resume the run's own)."),
+    ] = None,
     method: Annotated[
         Method, typer.Option(help="gs: deep Q-learning; baseline: binary classification.")
     ] = Method.gs,
@@ -190,14 +191,24 @@ def train(
     ] = None,
 ) -> None:
     """Train G&S (or the supervised baseline) in the simulated work cell."""
-    from gsctl.training import Trainer, TrainingError, TrainingInterrupted, default_run_dir
+    from gsctl.training import (
+        Trainer,
+        TrainingError,
+        TrainingInterrupted,
+        default_run_dir,
+        stored_preset,
+    )
 
     if threads is not None:
         import torch
 
         torch.set_num_threads(threads)
     with user_errors():
-        config = preset(preset_name.value)
+        if preset_name is not None:
+            name = preset_name.value
+        else:
+            name = (stored_preset(run_dir) if resume and run_dir else None) or PresetName.lite.value
+        config = preset(name)
         train_over: dict[str, Any] = {"method": method.value, "seed": seed, "device": device}
         model_over: dict[str, Any] = {}
         if episodes is not None:

@@ -437,6 +437,15 @@ LAST_EPISODES = 100
 """Episodes averaged for a training card's final training success figures."""
 
 
+def stored_preset(run_dir: Path) -> str | None:
+    """The preset name in a run folder's config.json; None when there is none to read."""
+    try:
+        value = json.loads((Path(run_dir) / "config.json").read_text()).get("preset")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return value if isinstance(value, str) else None
+
+
 def machine_description() -> dict[str, Any]:
     """Cores and CPU model of this machine (and torch's threads here), for training cards."""
     import os

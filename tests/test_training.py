@@ -75,6 +75,18 @@ def test_smoke_train_writes_every_file(tmp_path):
     assert "learner" not in load_checkpoint(shipped)  # no optimizer or replay in a shipped file
 
 
+def test_resume_continues_with_the_runs_own_preset(tmp_path):
+    run = tmp_path / "run"
+    args = ["train", "--preset", "smoke", "--episodes", "1", "--run-dir", str(run), "--quiet"]
+    assert runner.invoke(app, args).exit_code == 0
+    result = runner.invoke(
+        app, ["train", "--resume", "--run-dir", str(run), "--episodes", "2", "--quiet"]
+    )
+    assert result.exit_code == 0, result.output
+    assert [r["episode"] for r in read_csv(run / "episodes.csv")] == ["0", "1"]
+    assert json.loads((run / "config.json").read_text())["preset"] == "smoke"
+
+
 def _wait_for_episodes(path: Path, count: int, proc: subprocess.Popen, limit_s: float) -> None:
     deadline = time.monotonic() + limit_s
     while time.monotonic() < deadline:
