@@ -478,7 +478,7 @@ def training_rows(curves: Sequence[Mapping[str, Any]], runs: Mapping[str, Path])
         rows.append(
             {
                 "variant": variant,
-                "episodes": _episodes_done(run_dir),
+                "episodes": max(episodes[variant]) + 1 if episodes[variant] else 0,
                 "window_first": min(window) if window else "",
                 "window_last": max(window) if window else "",
                 "success_rate": _mean([r["success_rate_raw"] for r in mine]),
