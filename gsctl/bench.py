@@ -822,6 +822,7 @@ def run_bench(
         "torch_threads": threads,
         "pixels": config.workspace.pixels,
         "rotations": config.model.rotations,
+        "backbone": config.model.backbone,
     }
     log(f"bench {config.preset} on {results['machine']}, device {dev}, {repeat} repetitions")
     try:

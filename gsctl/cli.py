@@ -21,7 +21,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from gsctl import __version__
-from gsctl.config import ConfigError, preset
+from gsctl.config import BACKBONES, ConfigError, preset
 
 app = typer.Typer(
     name="gsctl",
@@ -95,6 +95,15 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     return tuple(errors)
 
 
+def checked_backbone(name: str) -> str:
+    """`name` if it is a known trunk, else ConfigError naming --backbone."""
+    if name not in BACKBONES:
+        raise ConfigError(
+            f"--backbone: unknown backbone {name!r}; expected one of {', '.join(BACKBONES)}"
+        )
+    return name
+
+
 @contextmanager
 def user_errors() -> Iterator[None]:
     """Turn domain errors into `error: <message>` and exit code 1."""
@@ -148,7 +157,7 @@ def train(
     ] = Method.gs,
     backbone: Annotated[
         str | None,
-        typer.Option(help="Trunk: densenet121, resnet101, dense_lite, res_lite (preset's)."),
+        typer.Option(help="Trunk: " + ", ".join(BACKBONES) + " (preset's)."),
     ] = None,
     episodes: Annotated[
         int | None, typer.Option(min=1, help="Training episodes (preset's default).")
@@ -231,14 +240,7 @@ def train(
         if init is not None:
             train_over["init"] = str(init)
         if backbone is not None:
-            from gsctl.model.backbones import TRUNK_NAMES
-
-            if backbone not in TRUNK_NAMES:
-                raise ConfigError(
-                    f"--backbone: unknown backbone {backbone!r}; expected one of "
-                    f"{', '.join(TRUNK_NAMES)}"
-                )
-            model_over["backbone"] = backbone
+            model_over["backbone"] = checked_backbone(backbone)
         if no_depth:
             model_over["depth"] = False
         config = config.with_overrides(train=train_over, model=model_over)
@@ -314,6 +316,7 @@ def _policy_spec(
     device: str,
     gui: bool,
     learn: bool,
+    guard: bool = True,
 ) -> Any:
     from gsctl.evaluation import PolicySpec, load_learned
     from gsctl.results import CheckpointError
@@ -338,6 +341,7 @@ def _policy_spec(
         config = config.with_overrides(sim={"gui": True})
     if learn:
         config = config.with_overrides(eval={"learn": True})
+    config = config.with_overrides(eval={"guard": guard})
     return PolicySpec(
         kind=policy.value,
         config=config,
@@ -477,6 +481,13 @@ def eval_command(
     ] = None,
     workers: Annotated[int, typer.Option(min=1, help="Parallel episode processes.")] = 1,
     learn: Annotated[bool, typer.Option("--learn", help="Test-time learning.")] = False,
+    guard: Annotated[
+        bool,
+        typer.Option(
+            "--guard/--no-guard",
+            help="Greedy policies skip an action that changed nothing until the scene changes.",
+        ),
+    ] = True,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
     gui: Annotated[bool, typer.Option("--gui", help="Open PyBullet's window.")] = False,
 ) -> None:
@@ -493,7 +504,7 @@ def eval_command(
             load_scenario(path)
         if heatmaps is not None and policy is not PolicyName.learned:
             raise EvaluationError("--heatmaps: Q maps exist only for --policy learned")
-        spec = _policy_spec(policy, checkpoint, preset_name, device, gui, learn)
+        spec = _policy_spec(policy, checkpoint, preset_name, device, gui, learn, guard)
         complicated = complicated_scenarios() if "complicated" in densities else []
         for path in complicated:
             load_scenario(path)
@@ -526,6 +537,13 @@ def test_clutter(
     learn: Annotated[
         bool, typer.Option("--learn", help="Test-time learning within each episode (VPG).")
     ] = False,
+    guard: Annotated[
+        bool,
+        typer.Option(
+            "--guard/--no-guard",
+            help="Greedy policies skip an action that changed nothing until the scene changes.",
+        ),
+    ] = True,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
 ) -> None:
     """The paper's Table 1: min, medium, max clutter and the complicated scenarios."""
@@ -533,7 +551,7 @@ def test_clutter(
     from gsctl.scenarios import complicated_scenarios, load_scenario
 
     with user_errors():
-        spec = _policy_spec(policy, checkpoint, preset_name, device, False, learn)
+        spec = _policy_spec(policy, checkpoint, preset_name, device, False, learn, guard)
         complicated = complicated_scenarios()
         for path in complicated:
             load_scenario(path)
@@ -573,6 +591,13 @@ def compare(
     no_eval: Annotated[
         bool, typer.Option("--no-eval", help="Compare the training curves only (no evaluation).")
     ] = False,
+    guard: Annotated[
+        bool,
+        typer.Option(
+            "--guard/--no-guard",
+            help="Greedy policies skip an action that changed nothing until the scene changes.",
+        ),
+    ] = True,
 ) -> None:
     """Train and evaluate variants side by side (G&S, baseline, ResNet, ablations)."""
     from gsctl.compare import run_compare
@@ -581,7 +606,7 @@ def compare(
         folder = out or Path("results") / f"compare-{_stamp()}"
         table = run_compare(
             variants,
-            preset(preset_name.value),
+            preset(preset_name.value).with_overrides(eval={"guard": guard}),
             episodes=episodes,
             eval_episodes=eval_episodes,
             seed=seed,
@@ -621,6 +646,12 @@ def export(
 @app.command()
 def bench(
     preset_name: Annotated[PresetName, typer.Option("--preset", help="Preset.")] = PresetName.lite,
+    backbone: Annotated[
+        str | None,
+        typer.Option(
+            help="Trunk to measure instead of the preset's: " + ", ".join(BACKBONES) + "."
+        ),
+    ] = None,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "cpu",
     repeat: Annotated[int, typer.Option(min=1, help="Repetitions of each measurement.")] = 5,
     json_path: Annotated[Path | None, typer.Option("--json", help="Write results as JSON.")] = None,
@@ -633,8 +664,11 @@ def bench(
     from gsctl.bench import bench_table, run_bench
 
     with user_errors():
+        config = preset(preset_name.value)
+        if backbone is not None:
+            config = config.with_overrides(model={"backbone": checked_backbone(backbone)})
         results = run_bench(
-            preset(preset_name.value),
+            config,
             device=device,
             repeat=repeat,
             json_path=json_path,

@@ -1,10 +1,12 @@
 """`gsctl compare`: train variants of G&S side by side and evaluate them on one protocol.
 
 Variants (the paper's section 4 comparisons and two non-learning floors):
-    gs                the preset as it is (the paper's G&S);
+    gs                the paper's G&S: the preset with the DenseNet-style trunk of its size
+                      (densenet121 for paper, dense_lite for lite and smoke, although lite
+                      trains res_lite by default); every ablation below starts from gs;
     baseline          train.method = "baseline" (supervised binary classification, Fig. 12);
-    resnet            the preset's ResNet-style trunk instead of its DenseNet-style one
-                      (resnet101 for paper, res_lite for lite / smoke; Fig. 13);
+    resnet            gs with the ResNet-style trunk (resnet101 for paper, res_lite for lite
+                      and smoke; Fig. 13);
     no-slide-rewards  slides that change the scene earn nothing (Fig. 14);
     no-pretrained     G&S from scratch, against a gs trained from --pretrained PATH (Fig. 15);
     no-depth          RGB trunk only, no DDD trunk (Fig. 15);
@@ -13,10 +15,10 @@ Variants (the paper's section 4 comparisons and two non-learning floors):
 Every learned variant trains with the same preset, seed, object count and episode budget,
 in OUT/runs/<variant> (rerunning the same compare continues unfinished runs), unless a
 `--from RUN_DIR` provides it; a run folder is matched to a variant by its config.json.
-ImageNet weights (`pretrained`) go to the variants that keep the preset's trunk and both
+ImageNet weights (`pretrained`) go to the variants that keep gs's trunk and both
 trunks, as in the paper: gs, baseline, no-slide-rewards; resnet, no-depth and
 no-pretrained train from scratch (the paper's no-depth variant is trained from scratch, and
-the weights file fits the preset's trunk only).
+the weights file fits gs's trunk only).
 
 Then every variant is evaluated greedily with test-clutter's protocol: the same episodes and
 scene seeds for all (gsctl.evaluation.plan_jobs over min, medium, max and the complicated
@@ -68,13 +70,20 @@ FLOORS: tuple[str, ...] = ("heuristic", "random")
 """Variants that do not learn: evaluated with the preset's configuration, never trained."""
 PRETRAINED_VARIANTS: tuple[str, ...] = ("gs", "baseline", "no-slide-rewards")
 """Learned variants that start from `pretrained` when it is given."""
+DENSENET_TRUNKS: dict[str, str] = {
+    "densenet121": "densenet121",
+    "resnet101": "densenet121",
+    "dense_lite": "dense_lite",
+    "res_lite": "dense_lite",
+}
+"""The DenseNet-style trunk of each preset trunk's size: the trunk of gs and the ablations."""
 RESNET_TRUNKS: dict[str, str] = {
     "densenet121": "resnet101",
     "dense_lite": "res_lite",
     "resnet101": "resnet101",
     "res_lite": "res_lite",
 }
-"""The ResNet-style trunk that stands in for each preset trunk in the `resnet` variant."""
+"""The ResNet-style trunk of each preset trunk's size: the trunk of the `resnet` variant."""
 NOTED_DIFFERENCES: tuple[tuple[str, str], ...] = (
     ("train", "seed"),
     ("train", "objects"),
@@ -196,27 +205,24 @@ def variant_config(
         pretrained: ImageNet state-dict file for PRETRAINED_VARIANTS, or empty.
 
     Raises:
-        CompareError: unknown variant, or a preset trunk without a ResNet counterpart.
+        CompareError: unknown variant, or a preset trunk outside the DenseNet / ResNet pairs.
     """
     base = base_config(config, episodes, seed)
     if variant in FLOORS:
         return base
+    trunks = RESNET_TRUNKS if variant == "resnet" else DENSENET_TRUNKS
+    trunk = trunks.get(config.model.backbone)
+    if trunk is None:
+        raise CompareError(f"{variant}: no counterpart for backbone {config.model.backbone}")
     train: dict[str, Any] = {"pretrained": pretrained if variant in PRETRAINED_VARIANTS else ""}
-    model: dict[str, Any] = {}
+    model: dict[str, Any] = {"backbone": trunk}
     if variant == "baseline":
         train["method"] = "baseline"
-    elif variant == "resnet":
-        trunk = RESNET_TRUNKS.get(config.model.backbone)
-        if trunk is None:
-            raise CompareError(
-                f"resnet: no ResNet-style trunk for backbone {config.model.backbone}"
-            )
-        model["backbone"] = trunk
     elif variant == "no-slide-rewards":
         train["slide_rewards"] = False
     elif variant == "no-depth":
         model["depth"] = False
-    elif variant not in ("gs", "no-pretrained"):
+    elif variant not in ("gs", "resnet", "no-pretrained"):
         raise CompareError(f"unknown variant {variant!r}; expected some of: {' '.join(VARIANTS)}")
     return base.with_overrides(train=train, model=model)
 
@@ -608,6 +614,7 @@ def run_compare(
         "eval_seed": eval_seed if evaluate_variants else None,
         "episodes": episodes if episodes is not None else config.train.episodes,
         "eval_episodes": eval_episodes if evaluate_variants else 0,
+        "guard": config.eval.guard if evaluate_variants else None,
         "categories": chosen if evaluate_variants else [],
         "pretrained": pretrained,
         "runs": {item.variant: str(item.run_dir) for item in learned},
@@ -635,7 +642,13 @@ def run_compare(
             spec = PolicySpec(kind=variant, config=base_config(config, episodes, seed))
         else:
             checkpoint = item.run_dir / "checkpoints" / "latest.pt"
-            spec = PolicySpec(kind="learned", config=item.config, checkpoint=str(checkpoint))
+            # The evaluation protocol is the compare's, whatever the run stored.
+            protocol = {"guard": config.eval.guard, "guard_radius_m": config.eval.guard_radius_m}
+            spec = PolicySpec(
+                kind="learned",
+                config=item.config.with_overrides(eval=protocol),
+                checkpoint=str(checkpoint),
+            )
         log(f"evaluating {variant}: {len(episode_jobs)} episodes (seed {eval_seed})")
         rows = evaluate(spec, episode_jobs, workers=jobs)
         summary = write_results(out / "eval" / variant, rows, chosen)

@@ -30,6 +30,9 @@ DENSITIES: dict[str, tuple[int, int]] = {"min": (6, 10), "medium": (15, 20), "ma
 
 PRESETS: tuple[str, ...] = ("paper", "lite", "smoke")
 
+BACKBONES: tuple[str, ...] = ("densenet121", "resnet101", "dense_lite", "res_lite")
+"""Trunk architectures `model.backbone` can name."""
+
 FINGER_TRAVEL_M = 0.055
 """Travel of each RG2-like finger from closed to open, metres (opening 0 to 2 x travel)."""
 FINGER_THICKNESS_M = 0.012
@@ -311,6 +314,12 @@ class EvalConfig:
     """Test-time learning (VPG learns at test time)."""
     learn_lr: float = 1e-4
     """Learning rate for test-time learning."""
+    guard: bool = True
+    """Greedy policies (learned and heuristic) do not repeat an action that changed nothing
+    while the scene stays unchanged (gsctl.agents.policy.NullActionGuard)."""
+    guard_radius_m: float = 0.02
+    """Around such an action, positions of the same kind and rotation closer than this are
+    ruled out too, metres (about one finger width)."""
 
 
 @dataclass(frozen=True)
@@ -402,14 +411,18 @@ def lite() -> Config:
         - 8 rotations (45 degrees) instead of 16, as in the paper's own 8-rotation
           experiment; a parallel-jaw grasp is symmetric under 180 degrees, so grasp
           yaw still has 4 distinct settings plus the slides' 8 directions;
-        - small DenseNet-style trunks (`dense_lite`, growth 16, output stride 8, 149k
-          parameters each) instead of DenseNet-121: measured with 2 threads on a busy
-          machine (medians of 5 runs), one decision (3 FCNs x 8 rotations) takes about
-          115 ms, and batching the rotations is about 1.7x faster than VPG's per-rotation
-          loop;
-        - no memory-efficient recomputation: a lite training step saves about 22 MB of
-          activations (16 MB with it), and recomputing made the step about 35% slower
-          (46 vs 33 ms);
+        - small residual trunks (`res_lite`, width 16, output stride 8, 151k parameters
+          each) instead of DenseNet-121. Against the DenseNet-style `dense_lite` (149k),
+          measured side by side with `gsctl bench --preset lite [--backbone dense_lite]`
+          (2 threads, medians of 5): one decision (3 FCNs x 8 rotations) 91 against
+          157 ms, one training step 275 against 461 ms. Trained side by side (seed 0, 395
+          episodes each), the residual trunks also learned more: training success 0.520
+          against 0.392 over episodes 345-394, and greedy success on min clutter 0.723
+          against 0.245 (20 episodes, seed 1000). `gsctl compare` keeps the paper's
+          naming: its gs variant uses `dense_lite`, its resnet variant `res_lite`;
+        - no memory-efficient recomputation (it applies to DenseNet-style trunks only; on
+          `dense_lite` a training step saves about 22 MB of activations, 16 MB with it,
+          and recomputing made the step about 35% slower, 46 vs 33 ms);
         - fewer episodes (600), with epsilon decaying over them;
         - lr 1e-3 instead of 1e-2, for small trunks trained from scratch on batches of 3
           samples. Measured from the same episode-231 weights over the same training
@@ -425,7 +438,7 @@ def lite() -> Config:
         preset="lite",
         workspace=replace(base.workspace, pixels=112),
         model=replace(
-            base.model, backbone="dense_lite", rotations=8, width=16, memory_efficient=False
+            base.model, backbone="res_lite", rotations=8, width=16, memory_efficient=False
         ),
         train=replace(
             base.train, episodes=600, epsilon_decay_episodes=600, lr=1e-3, replay_capacity=2000

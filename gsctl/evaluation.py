@@ -242,11 +242,18 @@ class PolicySpec:
 
 
 class GreedyQPolicy:
-    """Acts at the argmax of a Q-network's 3 x R maps (Eq. 3); keeps the last maps for pictures."""
+    """Acts at the argmax of a Q-network's 3 x R maps (Eq. 3), skipping what `guard` rules
+    out; keeps the last maps (unmasked) for pictures."""
 
-    def __init__(self, qnet: Any) -> None:
+    def __init__(self, qnet: Any, guard: Any = None) -> None:
         self.qnet = qnet
+        self.guard = guard
         self.last_q: np.ndarray | None = None
+
+    def start_episode(self) -> None:
+        """A new scene: the guard forgets."""
+        if self.guard is not None:
+            self.guard.reset()
 
     def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator) -> Any:
         """Greedy decision for one observation."""
@@ -256,8 +263,14 @@ class GreedyQPolicy:
 
         q = self.qnet.q_maps(obs["color"], obs["height"])
         self.last_q = q
-        kind, rotation, row, col, value = argmax_action(q)
+        allowed = q if self.guard is None else self.guard.mask(q)
+        kind, rotation, row, col, value = argmax_action(allowed)
         return Decision(Action(kind, rotation, row, col), float(value), False)
+
+    def record_outcome(self, action: Any, changed: bool) -> None:
+        """Tell the guard what the executed action did."""
+        if self.guard is not None:
+            self.guard.record(action, changed)
 
 
 class TestTimeLearner:
@@ -351,17 +364,18 @@ def load_learned(checkpoint: str, device: str = "cpu") -> tuple[Config, Any]:
 def build_policy(spec: PolicySpec) -> Any:
     """The policy object of a spec (loads the checkpoint for 'learned')."""
     from gsctl.agents.heuristic import HeuristicPolicy, RandomPolicy
+    from gsctl.agents.policy import guard_for
 
     if spec.kind == "heuristic":
-        return HeuristicPolicy(spec.config)
+        return HeuristicPolicy(spec.config, guard_for(spec.config))
     if spec.kind == "random":
         return RandomPolicy(spec.config)
     if spec.kind == "learned":
         config, qnet = load_learned(spec.checkpoint, spec.device)
+        config = config.with_overrides(eval=asdict(spec.config.eval))
         if spec.learn:
-            config = config.with_overrides(eval=asdict(spec.config.eval))
             return TestTimeLearner(config, qnet, spec.device)
-        return GreedyQPolicy(qnet)
+        return GreedyQPolicy(qnet, guard_for(config))
     raise EvaluationError(f"--policy: unknown policy {spec.kind!r}; expected one of {POLICIES}")
 
 
@@ -404,6 +418,8 @@ def run_episode(
                 lost=int(info.get("lost", 0)),
             )
         )
+        if hasattr(policy, "record_outcome"):
+            policy.record_outcome(decision.action, bool(info["changed"]))
         if hasattr(policy, "observe"):
             policy.observe(obs, decision, float(reward), next_obs, bool(terminated))
         if hook is not None:

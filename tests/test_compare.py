@@ -21,7 +21,7 @@ from gsctl.compare import (
     training_rows,
     variant_config,
 )
-from gsctl.config import paper, smoke
+from gsctl.config import lite, paper, smoke
 from gsctl.evaluation import SUMMARY_COLUMNS
 from gsctl.results import read_csv, write_csv
 
@@ -74,6 +74,15 @@ def test_variant_configs() -> None:
         }[variant]
         assert changed == expected | extra, variant
     assert variant_config("heuristic", base, None, 0).train.episodes == base.train.episodes
+
+
+def test_lite_variants_keep_the_papers_trunk_families() -> None:
+    """lite trains res_lite by default; compare's gs is still DenseNet-style, as in the paper."""
+    assert lite().model.backbone == "res_lite"
+    trunks = {v: variant_config(v, lite(), None, 0).model.backbone for v in LEARNED}
+    assert trunks.pop("resnet") == "res_lite"
+    assert set(trunks.values()) == {"dense_lite"}
+    assert variant_config("gs", paper(), None, 0).model.backbone == "densenet121"
 
 
 def test_pretrained_goes_to_the_preset_trunk_variants() -> None:

@@ -7,13 +7,14 @@ no learning) and, by far, `RandomPolicy`.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, slide_direction
-from gsctl.agents.policy import Decision, Observation
+from gsctl.agents.policy import Decision, NullActionGuard, Observation
 from gsctl.config import (
     ACTION_NAMES,
     FINGER_THICKNESS_M,
@@ -227,37 +228,61 @@ class HeuristicPolicy:
         4. When nothing qualifies, grasp the highest object across its
            narrowest width.
 
+    With a `guard`, the first action of this order that the guard does not rule out is
+    taken (the first of all when it rules out every one).
+
     Args:
         config: The run's configuration (workspace grid, rotations, grasp depth, slide length).
+        guard: a NullActionGuard shared with the evaluation loop, or None.
     """
 
-    def __init__(self, config: Config) -> None:
+    def __init__(self, config: Config, guard: NullActionGuard | None = None) -> None:
         self.config = config
         self.rotations = config.model.rotations
         self.pixel_size = config.workspace.pixel_size
+        self.guard = guard
+
+    def start_episode(self) -> None:
+        """A new scene: the guard forgets."""
+        if self.guard is not None:
+            self.guard.reset()
+
+    def record_outcome(self, action: Action, changed: bool) -> None:
+        """Tell the guard what the executed action did."""
+        if self.guard is not None:
+            self.guard.record(action, changed)
 
     def act(self, obs: Observation, rng: np.random.Generator) -> Decision:
         """The heuristic's action for one observation (deterministic; rng unused)."""
+        first = None
+        for action in self.candidates(obs):
+            if first is None:
+                first = action
+            if self.guard is None or not self.guard.forbids(action):
+                return Decision(action, math.nan, explored=False)
+        return Decision(first, math.nan, explored=False)
+
+    def candidates(self, obs: Observation) -> Iterator[Action]:
+        """The strategy's actions for one observation, most preferred first (never empty)."""
         color, height = obs["color"], np.asarray(obs["height"], dtype=np.float32)
         labels, blobs = find_blobs(color, height, self.pixel_size)
         if not blobs:
-            centre = height.shape[0] // 2, height.shape[1] // 2
-            return Decision(Action(GRASP, 0, *centre), math.nan, explored=False)
+            yield Action(GRASP, 0, height.shape[0] // 2, height.shape[1] // 2)
+            return
 
         for blob in sorted(blobs, key=lambda b: (-b.gap_m, -b.top, b.label)):
             for rotation in self._grasp_rotations(blob):
                 if self._grasp_is_free(blob, rotation, labels, height):
-                    return Decision(Action(GRASP, rotation, *blob.grasp_pixel), math.nan, False)
+                    yield Action(GRASP, rotation, *blob.grasp_pixel)
 
         by_label = {b.label: b for b in blobs}
         for blob in sorted(blobs, key=lambda b: (b.gap_m, b.label)):
             action = self._best_slide(blob, by_label.get(blob.neighbour), labels, height)
             if action is not None:
-                return Decision(action, math.nan, explored=False)
+                yield action
 
         highest = max(blobs, key=lambda b: b.top)
-        rotation = self._grasp_rotations(highest)[0]
-        return Decision(Action(GRASP, rotation, *highest.grasp_pixel), math.nan, explored=False)
+        yield Action(GRASP, self._grasp_rotations(highest)[0], *highest.grasp_pixel)
 
     def _grasp_rotations(self, blob: Blob) -> list[int]:
         """Rotation indices, narrowest projected width first (one of each 180-degree pair)."""

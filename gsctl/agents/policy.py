@@ -26,8 +26,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from gsctl.actions import Action
-from gsctl.config import ACTION_NAMES, TrainConfig
+from gsctl.actions import GRASP, Action
+from gsctl.config import ACTION_NAMES, Config, TrainConfig
 
 Observation = Mapping[str, np.ndarray]
 """An observation: {"color": (H, W, 3) uint8, "height": (H, W) float32 metres}."""
@@ -131,3 +131,75 @@ class LearnerPolicy:
     def act(self, obs: Observation, rng: np.random.Generator) -> Decision:
         """The learner's epsilon-greedy decision."""
         return self.learner.act(obs, self.epsilon, rng)
+
+
+class NullActionGuard:
+    """Keeps a greedy policy from repeating an action that changed nothing.
+
+    A deterministic policy that sees the same heightmap again chooses the same action
+    again, and an action that changed nothing leaves the same heightmap: without a memory
+    the episode loops until it is cut off for lack of change. The physics repeats itself
+    closely enough that such an action does nothing again on an unchanged scene, so until
+    the scene changes the guard rules it out, with every position of the same kind and
+    rotation within `radius_px` (a grasp also at the opposite rotation, the same jaw
+    pose). Any change of the scene clears the memory: on a new scene every action is
+    worth trying again.
+
+    Args:
+        rotations: R, the number of rotations of the Q maps.
+        radius_px: radius of the ruled-out disc around each remembered action, pixels.
+    """
+
+    def __init__(self, rotations: int, radius_px: float) -> None:
+        self.rotations = rotations
+        self.radius_px = radius_px
+        self.blocked: list[Action] = []
+
+    def reset(self) -> None:
+        """Forget everything (a new episode)."""
+        self.blocked.clear()
+
+    def record(self, action: Action, changed: bool) -> None:
+        """Note an executed action and whether it changed the scene."""
+        if changed:
+            self.blocked.clear()
+        else:
+            self.blocked.append(action)
+
+    def _rotations_of(self, action: Action) -> set[int]:
+        same = {action.rotation}
+        if action.kind == GRASP and self.rotations % 2 == 0:
+            same.add((action.rotation + self.rotations // 2) % self.rotations)
+        return same
+
+    def forbids(self, action: Action) -> bool:
+        """Whether `action` is ruled out on the current (unchanged) scene."""
+        for done in self.blocked:
+            if action.kind != done.kind or action.rotation not in self._rotations_of(done):
+                continue
+            if (action.row - done.row) ** 2 + (action.col - done.col) ** 2 <= self.radius_px**2:
+                return True
+        return False
+
+    def mask(self, q: np.ndarray) -> np.ndarray:
+        """(3, R, H, W) Q maps with the ruled-out actions at -inf (a copy; `q` itself when
+        nothing is ruled out, or when everything would be)."""
+        _check_maps(q)
+        if not self.blocked:
+            return q
+        rows, cols = np.ogrid[: q.shape[2], : q.shape[3]]
+        masked = q.copy()
+        for done in self.blocked:
+            disc = (rows - done.row) ** 2 + (cols - done.col) ** 2 <= self.radius_px**2
+            for rotation in self._rotations_of(done):
+                masked[done.kind, rotation][disc] = -np.inf
+        return masked if np.isfinite(masked).any() else q
+
+
+def guard_for(config: Config) -> NullActionGuard | None:
+    """The guard `config.eval` asks for (None when `eval.guard` is off)."""
+    if not config.eval.guard:
+        return None
+    return NullActionGuard(
+        config.model.rotations, config.eval.guard_radius_m / config.workspace.pixel_size
+    )

@@ -24,7 +24,9 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.utils.checkpoint import checkpoint
 
-TRUNK_NAMES: tuple[str, ...] = ("densenet121", "resnet101", "dense_lite", "res_lite")
+from gsctl.config import BACKBONES
+
+TRUNK_NAMES: tuple[str, ...] = BACKBONES
 """Names accepted by `build_trunk`."""
 
 DENSENET121_GROWTH = 32

@@ -1,0 +1,120 @@
+"""The null-action guard: a greedy policy does not repeat an action that changed nothing."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gsctl.actions import GRASP, LEFT_SLIDE, Action
+from gsctl.agents.heuristic import HeuristicPolicy
+from gsctl.agents.policy import NullActionGuard, greedy_action, guard_for
+from gsctl.config import lite, smoke
+from gsctl.evaluation import GreedyQPolicy, plan_jobs, run_episode
+from gsctl.sim.env import GraspSlideEnv
+
+ROTATIONS, SIDE = 8, 24
+
+
+def peaked_maps() -> np.ndarray:
+    """(3, 8, 24, 24) maps rising towards a peak at grasp, rotation 1, pixel (10, 10)."""
+    rows, cols = np.mgrid[:SIDE, :SIDE]
+    bump = -np.hypot(rows - 10, cols - 10)
+    q = np.broadcast_to(bump, (3, ROTATIONS, SIDE, SIDE)).copy()
+    q[GRASP, 1] += 5.0
+    return q
+
+
+def test_an_action_that_changed_nothing_is_not_chosen_again() -> None:
+    q = peaked_maps()
+    guard = NullActionGuard(ROTATIONS, radius_px=2.0)
+    first, _ = greedy_action(guard.mask(q))
+    assert first == Action(GRASP, 1, 10, 10)
+    guard.record(first, changed=False)
+    second, _ = greedy_action(guard.mask(q))
+    assert guard.forbids(first) and not guard.forbids(second)
+    # The next best grasp at the same rotation lies just outside the ruled-out disc.
+    assert (second.kind, second.rotation) == (GRASP, 1)
+    assert (second.row - 10) ** 2 + (second.col - 10) ** 2 > 2.0**2
+    # A grasp at the opposite rotation is the same jaw pose; other rotations stay open.
+    assert guard.forbids(Action(GRASP, 5, 10, 11))
+    assert not guard.forbids(Action(GRASP, 2, 10, 10))
+    assert not guard.forbids(Action(LEFT_SLIDE, 1, 10, 10))
+    guard.record(second, changed=True)
+    assert not guard.blocked and guard.mask(q) is q
+
+
+def test_a_slide_rules_out_its_own_rotation_only() -> None:
+    guard = NullActionGuard(ROTATIONS, radius_px=1.0)
+    guard.record(Action(LEFT_SLIDE, 3, 5, 5), changed=False)
+    masked = guard.mask(peaked_maps())
+    assert np.isneginf(masked[LEFT_SLIDE, 3, 5, 5])
+    assert np.isfinite(masked[LEFT_SLIDE, 7, 5, 5]) and np.isfinite(masked[GRASP, 3, 5, 5])
+
+
+def test_when_everything_is_ruled_out_the_maps_stay_as_they_are() -> None:
+    q = np.zeros((3, 2, 2, 2))
+    guard = NullActionGuard(2, radius_px=5.0)
+    for kind in range(3):
+        for rotation in range(2):
+            guard.record(Action(kind, rotation, 0, 0), changed=False)
+    assert guard.mask(q) is q
+
+
+def test_guard_follows_the_config() -> None:
+    assert guard_for(lite().with_overrides(eval={"guard": False})) is None
+    guard = guard_for(lite())
+    assert guard is not None and guard.radius_px == lite().eval.guard_radius_m / 0.004
+
+
+def test_heuristic_takes_its_next_choice_after_a_null_action() -> None:
+    config = lite()
+    height = np.zeros((112, 112), dtype=np.float32)
+    color = np.zeros((112, 112, 3), dtype=np.uint8)
+    height[50:62, 50:62] = 0.05  # one 5 cm cube
+    color[50:62, 50:62] = (200, 40, 40)
+    obs = {"color": color, "height": height}
+    rng = np.random.default_rng(0)
+    plain = HeuristicPolicy(config).act(obs, rng).action
+    policy = HeuristicPolicy(config, guard_for(config))
+    assert policy.act(obs, rng).action == plain
+    policy.record_outcome(plain, changed=False)
+    other = policy.act(obs, rng).action
+    assert other != plain and not policy.guard.forbids(other)
+    policy.start_episode()
+    assert policy.act(obs, rng).action == plain
+
+
+class FixedMaps:
+    """A stand-in Q-network whose maps peak on empty belt in a corner of the workspace."""
+
+    def __init__(self, rotations: int, pixels: int) -> None:
+        rows, cols = np.mgrid[:pixels, :pixels]
+        self.q = np.broadcast_to(-np.hypot(rows, cols), (3, rotations, pixels, pixels)).copy()
+
+    def q_maps(self, color: np.ndarray, height: np.ndarray) -> np.ndarray:
+        return self.q
+
+
+def _episode_actions(tmp_path, guard: bool) -> list[Action]:
+    config = smoke().with_overrides(eval={"guard": guard})
+    scene = tmp_path / "cube.toml"
+    scene.write_text('name = "cube"\n[[objects]]\nshape = "cube"\nposition = [0.05, 0.05]\n')
+    (job,) = plan_jobs([], [scene], 1, 3)
+    actions: list[Action] = []
+
+    def hook(env, step, obs, decision, policy, reward, info) -> None:
+        if decision is not None:
+            assert not info["changed"]
+            actions.append(decision.action)
+
+    policy = GreedyQPolicy(FixedMaps(config.model.rotations, config.workspace.pixels))
+    policy.guard = guard_for(config)
+    with GraspSlideEnv(config, seed=0) as env:
+        run_episode(env, policy, job, "learned", hook)
+    return actions
+
+
+def test_in_simulation_a_guarded_policy_stops_repeating_a_grasp_at_empty_belt(tmp_path):
+    unguarded = _episode_actions(tmp_path, guard=False)
+    assert len(unguarded) > 1 and len(set(unguarded)) == 1
+    guarded = _episode_actions(tmp_path, guard=True)
+    assert len(guarded) == len(unguarded) and len(set(guarded)) == len(guarded)
