@@ -680,7 +680,13 @@ def bench(
 
 @app.command()
 def curve(
-    run: Annotated[Path, typer.Argument(help="Run folder or its episodes.csv.")],
+    runs: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Run folders or episodes.csv files; several are joined in episode order "
+            "(a run warm-started from another continues its episode numbers)."
+        ),
+    ],
     out: Annotated[Path, typer.Option(help="PNG file to write.")],
     window: Annotated[int, typer.Option(min=1, help="Moving-average window, episodes.")] = 50,
 ) -> None:
@@ -690,15 +696,24 @@ def curve(
     from gsctl.visualize import line_plot, training_curves, write_png
 
     with user_errors():
-        path = run / "episodes.csv" if run.is_dir() else run
-        if not path.is_file():
-            raise TrainingError(f"{path}: no episodes.csv here")
-        rows = read_csv(path)
-        if not rows or "success_rate" not in rows[0]:
-            raise TrainingError(f"{path}: no episode rows with a success_rate column")
+        rows: list[dict[str, Any]] = []
+        for run in runs:
+            path = run / "episodes.csv" if run.is_dir() else run
+            if not path.is_file():
+                raise TrainingError(f"{path}: no episodes.csv here")
+            part = read_csv(path)
+            if not part or "success_rate" not in part[0] or "episode" not in part[0]:
+                raise TrainingError(f"{path}: no episode rows with a success_rate column")
+            if rows and int(part[0]["episode"]) <= int(rows[-1]["episode"]):
+                raise TrainingError(
+                    f"{path}: starts at episode {part[0]['episode']}, not after episode "
+                    f"{rows[-1]['episode']} of the run before it"
+                )
+            rows += part
+        first, last = rows[0]["episode"], rows[-1]["episode"]
         image = line_plot(
             training_curves(rows, window),
-            f"training ({len(rows)} episodes, moving average over {window})",
+            f"training (episodes {first}-{last}, moving average over {window})",
             "episode",
             "rate",
         )

@@ -110,3 +110,35 @@ def test_compare_no_eval_without_a_learned_variant_is_refused(tmp_path):
     )
     _one_line_error(result, "--no-eval", "learned variant")
     assert not out.exists()
+
+
+def _episodes(path, first, count):
+    from gsctl.results import write_csv
+
+    rows = [
+        {"episode": e, "success_rate": 0.1 * (e % 5), "grasp_success": 0.5}
+        for e in range(first, first + count)
+    ]
+    write_csv(path, ("episode", "success_rate", "grasp_success"), rows)
+    return path
+
+
+def test_curve_joins_a_warm_started_run_after_its_source(tmp_path):
+    import cv2
+
+    first = _episodes(tmp_path / "a.csv", 0, 30)
+    second = _episodes(tmp_path / "b.csv", 30, 20)
+    out = tmp_path / "curve.png"
+    result = runner.invoke(app, ["curve", str(first), str(second), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    image = cv2.imread(str(out))
+    assert image is not None and image.shape[0] > 100 and image.shape[1] > 100
+    result = runner.invoke(app, ["curve", str(second), str(first), "--out", str(out)])
+    _one_line_error(result, "a.csv", "episode 0")
+
+
+def test_bench_refuses_an_unknown_backbone(tmp_path):
+    out = tmp_path / "bench.json"
+    result = runner.invoke(app, ["bench", "--backbone", "vgg", "--json", str(out)])
+    _one_line_error(result, "--backbone", "vgg")
+    assert not out.exists()
