@@ -485,6 +485,18 @@ def ship_checkpoint(
     from gsctl.results import read_csv
 
     run_dir = Path(run_dir)
+    evaluation: dict[str, Any] | None = None
+    if results is not None:
+        results = Path(results)
+        for name in ("summary.csv", "run.json"):
+            if not (results / name).is_file():
+                raise TrainingError(
+                    f"--results: no {name} in {results} (expected an eval or test-clutter folder)"
+                )
+        evaluation = {
+            "summary": read_csv(results / "summary.csv"),
+            **json.loads((results / "run.json").read_text()),
+        }
     data = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
     progress = data["progress"]
     if full:
@@ -526,12 +538,8 @@ def ship_checkpoint(
         "run_dir": str(run_dir),
         "config": config,
     }
-    if results is not None:
-        results = Path(results)
-        card["evaluation"] = {
-            "summary": read_csv(results / "summary.csv"),
-            **json.loads((results / "run.json").read_text()),
-        }
+    if evaluation is not None:
+        card["evaluation"] = evaluation
     card_path = Path(out).with_suffix(".json")
     atomic_write_text(card_path, json.dumps(card, indent=2) + "\n")
     return card_path

@@ -74,6 +74,18 @@ def test_smoke_train_writes_every_file(tmp_path):
     )
     assert "learner" not in load_checkpoint(shipped)  # no optimizer or replay in a shipped file
 
+    # An evaluation folder without run.json is refused before anything is written.
+    (tmp_path / "eval").mkdir()
+    (tmp_path / "eval" / "summary.csv").write_text("category\nmin\n")
+    refused = tmp_path / "refused.pt"
+    result = runner.invoke(
+        app, ["ship", str(run), "--out", str(refused), "--results", str(tmp_path / "eval")]
+    )
+    assert (
+        result.exit_code == 1 and "run.json" in result.output and "Traceback" not in result.output
+    )
+    assert not refused.exists() and not refused.with_suffix(".json").exists()
+
 
 def test_resume_continues_with_the_runs_own_preset(tmp_path):
     run = tmp_path / "run"
