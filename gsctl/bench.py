@@ -795,7 +795,7 @@ def run_bench(
             paper preset on a CPU, whose simulated episode takes many minutes.
 
     Returns:
-        {"preset", "device", "machine"} strings and numbers: every SERIES name with its
+        {"preset", "device", "machine", "backbone"} strings and numbers: every SERIES name with its
         `_min` / `_max`, and the SETTINGS.
 
     Raises:

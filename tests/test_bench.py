@@ -32,7 +32,7 @@ from gsctl.config import smoke
 MIB = 1024 * 1024
 BLOCK_MIB = 64
 CONTRACT_KEYS = ("decision_ms", "train_step_ms", "sim_action_s")
-STRINGS = ("preset", "device", "machine")
+STRINGS = ("preset", "device", "machine", "backbone")
 
 
 def table_text(results: dict) -> str:
@@ -83,7 +83,12 @@ def test_run_bench_smoke_writes_every_key(tmp_path: Path, monkeypatch: pytest.Mo
 
 
 def test_json_and_table_of_synthetic_results(tmp_path: Path) -> None:
-    results = {"preset": "smoke", "device": "cpu", "machine": "test machine"}
+    results = {
+        "preset": "smoke",
+        "device": "cpu",
+        "machine": "test machine",
+        "backbone": "res_lite",
+    }
     for i, (name, _) in enumerate(SERIES, start=1):
         results.update({name: float(i), f"{name}_min": i * 0.5, f"{name}_max": i * 2.0})
     results.update({key: 7 for key in SETTINGS})
@@ -100,7 +105,13 @@ def test_json_and_table_of_synthetic_results(tmp_path: Path) -> None:
 
 
 def test_check_results_rejects_a_missing_ratio() -> None:
-    results = {"preset": "smoke", "device": "cpu", "machine": "m", "decision_ms": 1.0}
+    results = {
+        "preset": "smoke",
+        "device": "cpu",
+        "machine": "m",
+        "backbone": "b",
+        "decision_ms": 1.0,
+    }
     with pytest.raises(AssertionError):
         check_results(results)
 
