@@ -95,6 +95,16 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     return tuple(errors)
 
 
+GuardOption = Annotated[
+    bool,
+    typer.Option(
+        "--guard/--no-guard",
+        help="Greedy policies skip an action that changed nothing until the scene changes.",
+    ),
+]
+"""The evaluation commands' switch for `eval.guard`."""
+
+
 def checked_backbone(name: str) -> str:
     """`name` if it is a known trunk, else ConfigError naming --backbone."""
     if name not in BACKBONES:
@@ -481,13 +491,7 @@ def eval_command(
     ] = None,
     workers: Annotated[int, typer.Option(min=1, help="Parallel episode processes.")] = 1,
     learn: Annotated[bool, typer.Option("--learn", help="Test-time learning.")] = False,
-    guard: Annotated[
-        bool,
-        typer.Option(
-            "--guard/--no-guard",
-            help="Greedy policies skip an action that changed nothing until the scene changes.",
-        ),
-    ] = True,
+    guard: GuardOption = True,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
     gui: Annotated[bool, typer.Option("--gui", help="Open PyBullet's window.")] = False,
 ) -> None:
@@ -537,13 +541,7 @@ def test_clutter(
     learn: Annotated[
         bool, typer.Option("--learn", help="Test-time learning within each episode (VPG).")
     ] = False,
-    guard: Annotated[
-        bool,
-        typer.Option(
-            "--guard/--no-guard",
-            help="Greedy policies skip an action that changed nothing until the scene changes.",
-        ),
-    ] = True,
+    guard: GuardOption = True,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
 ) -> None:
     """The paper's Table 1: min, medium, max clutter and the complicated scenarios."""
@@ -591,13 +589,7 @@ def compare(
     no_eval: Annotated[
         bool, typer.Option("--no-eval", help="Compare the training curves only (no evaluation).")
     ] = False,
-    guard: Annotated[
-        bool,
-        typer.Option(
-            "--guard/--no-guard",
-            help="Greedy policies skip an action that changed nothing until the scene changes.",
-        ),
-    ] = True,
+    guard: GuardOption = True,
 ) -> None:
     """Train and evaluate variants side by side (G&S, baseline, ResNet, ablations)."""
     from gsctl.compare import run_compare
