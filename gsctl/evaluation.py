@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from gsctl.agents.policy import GuardedPolicy, guard_for
 from gsctl.config import DENSITIES, Config, ConfigError
 from gsctl.results import write_csv
 
@@ -241,7 +242,7 @@ class PolicySpec:
     """Test-time learning for 'learned'."""
 
 
-class GreedyQPolicy:
+class GreedyQPolicy(GuardedPolicy):
     """Acts at the argmax of a Q-network's 3 x R maps (Eq. 3), skipping what `guard` rules
     out; keeps the last maps (unmasked) for pictures."""
 
@@ -249,11 +250,6 @@ class GreedyQPolicy:
         self.qnet = qnet
         self.guard = guard
         self.last_q: np.ndarray | None = None
-
-    def start_episode(self) -> None:
-        """A new scene: the guard forgets."""
-        if self.guard is not None:
-            self.guard.reset()
 
     def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator) -> Any:
         """Greedy decision for one observation."""
@@ -266,11 +262,6 @@ class GreedyQPolicy:
         allowed = q if self.guard is None else self.guard.mask(q)
         kind, rotation, row, col, value = argmax_action(allowed)
         return Decision(Action(kind, rotation, row, col), float(value), False)
-
-    def record_outcome(self, action: Any, changed: bool) -> None:
-        """Tell the guard what the executed action did."""
-        if self.guard is not None:
-            self.guard.record(action, changed)
 
 
 class TestTimeLearner:
@@ -364,7 +355,6 @@ def load_learned(checkpoint: str, device: str = "cpu") -> tuple[Config, Any]:
 def build_policy(spec: PolicySpec) -> Any:
     """The policy object of a spec (loads the checkpoint for 'learned')."""
     from gsctl.agents.heuristic import HeuristicPolicy, RandomPolicy
-    from gsctl.agents.policy import guard_for
 
     if spec.kind == "heuristic":
         return HeuristicPolicy(spec.config, guard_for(spec.config))

@@ -62,7 +62,10 @@ def test_when_everything_is_ruled_out_the_maps_stay_as_they_are() -> None:
 def test_guard_follows_the_config() -> None:
     assert guard_for(lite().with_overrides(eval={"guard": False})) is None
     guard = guard_for(lite())
-    assert guard is not None and guard.radius_px == lite().eval.guard_radius_m / 0.004
+    assert (
+        guard is not None
+        and guard.radius_px == lite().eval.guard_radius_m / lite().workspace.pixel_size
+    )
 
 
 def test_heuristic_takes_its_next_choice_after_a_null_action() -> None:

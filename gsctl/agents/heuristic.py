@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, slide_direction
-from gsctl.agents.policy import Decision, NullActionGuard, Observation
+from gsctl.agents.policy import Decision, GuardedPolicy, NullActionGuard, Observation
 from gsctl.config import (
     ACTION_NAMES,
     FINGER_THICKNESS_M,
@@ -199,7 +199,7 @@ def find_blobs(
     return labels, blobs
 
 
-class HeuristicPolicy:
+class HeuristicPolicy(GuardedPolicy):
     """Hand-written grasp-or-slide strategy from the heightmaps alone (no learning).
 
     Strategy:
@@ -241,16 +241,6 @@ class HeuristicPolicy:
         self.rotations = config.model.rotations
         self.pixel_size = config.workspace.pixel_size
         self.guard = guard
-
-    def start_episode(self) -> None:
-        """A new scene: the guard forgets."""
-        if self.guard is not None:
-            self.guard.reset()
-
-    def record_outcome(self, action: Action, changed: bool) -> None:
-        """Tell the guard what the executed action did."""
-        if self.guard is not None:
-            self.guard.record(action, changed)
 
     def act(self, obs: Observation, rng: np.random.Generator) -> Decision:
         """The heuristic's action for one observation (deterministic; rng unused)."""

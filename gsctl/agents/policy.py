@@ -196,6 +196,23 @@ class NullActionGuard:
         return masked if np.isfinite(masked).any() else q
 
 
+class GuardedPolicy:
+    """What a policy with an optional `guard` (NullActionGuard or None) tells it; the
+    evaluation loop calls these around every episode and action."""
+
+    guard: NullActionGuard | None = None
+
+    def start_episode(self) -> None:
+        """A new scene: the guard forgets."""
+        if self.guard is not None:
+            self.guard.reset()
+
+    def record_outcome(self, action: Action, changed: bool) -> None:
+        """Tell the guard what the executed action did."""
+        if self.guard is not None:
+            self.guard.record(action, changed)
+
+
 def guard_for(config: Config) -> NullActionGuard | None:
     """The guard `config.eval` asks for (None when `eval.guard` is off)."""
     if not config.eval.guard:
