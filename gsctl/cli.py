@@ -10,6 +10,7 @@ import math
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import asdict
 from datetime import datetime
 from enum import StrEnum
 from pathlib import Path
@@ -104,6 +105,16 @@ GuardOption = Annotated[
 ]
 """The evaluation commands' switch for `eval.guard`."""
 
+SlideMarginOption = Annotated[
+    float | None,
+    typer.Option(
+        min=0.0,
+        help="A learned policy slides only if a slide's Q beats the best grasp's by more "
+        "than this (default: the checkpoint's; 0 is the plain argmax).",
+    ),
+]
+"""The evaluation commands' `eval.slide_margin`."""
+
 
 def checked_backbone(name: str) -> str:
     """`name` if it is a known trunk, else ConfigError naming --backbone."""
@@ -175,6 +186,12 @@ def train(
     objects: Annotated[
         int | None, typer.Option(min=1, help="Objects per training clutter.")
     ] = None,
+    objects_max: Annotated[
+        int | None,
+        typer.Option(
+            min=1, help="Draw each clutter's object count from --objects..this (mixed densities)."
+        ),
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the whole run.")] = 0,
     lr: Annotated[float | None, typer.Option(help="SGD learning rate, above 0 (preset's).")] = None,
     no_slide_rewards: Annotated[
@@ -235,6 +252,13 @@ def train(
             train_over["epsilon_decay_episodes"] = episodes
         if objects is not None:
             train_over["objects"] = objects
+        if objects_max is not None:
+            low = objects if objects is not None else config.train.objects
+            if objects_max < low:
+                raise ConfigError(
+                    f"--objects-max: expected at least --objects ({low}), got {objects_max}"
+                )
+            train_over["objects_max"] = objects_max
         if lr is not None:
             if not lr > 0:
                 raise ConfigError(f"--lr: expected a learning rate above 0, got {lr}")
@@ -327,6 +351,7 @@ def _policy_spec(
     gui: bool,
     learn: bool,
     guard: bool = True,
+    slide_margin: float | None = None,
 ) -> Any:
     from gsctl.evaluation import PolicySpec, load_learned
     from gsctl.results import CheckpointError
@@ -352,6 +377,8 @@ def _policy_spec(
     if learn:
         config = config.with_overrides(eval={"learn": True})
     config = config.with_overrides(eval={"guard": guard})
+    if slide_margin is not None:
+        config = config.with_overrides(eval={"slide_margin": slide_margin})
     return PolicySpec(
         kind=policy.value,
         config=config,
@@ -417,6 +444,7 @@ def _run_evaluation(
         "checkpoint": spec.checkpoint,
         "episodes": len(jobs),
         "seed_of_first_episode": jobs[0].seed if jobs else None,
+        "eval": asdict(spec.config.eval),
     }
     atomic_write_text(out / "run.json", json.dumps(run_info, indent=2) + "\n")
     console.print(_summary_table(f"{title} ({spec.kind})", summary))
@@ -492,6 +520,7 @@ def eval_command(
     workers: Annotated[int, typer.Option(min=1, help="Parallel episode processes.")] = 1,
     learn: Annotated[bool, typer.Option("--learn", help="Test-time learning.")] = False,
     guard: GuardOption = True,
+    slide_margin: SlideMarginOption = None,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
     gui: Annotated[bool, typer.Option("--gui", help="Open PyBullet's window.")] = False,
 ) -> None:
@@ -508,7 +537,9 @@ def eval_command(
             load_scenario(path)
         if heatmaps is not None and policy is not PolicyName.learned:
             raise EvaluationError("--heatmaps: Q maps exist only for --policy learned")
-        spec = _policy_spec(policy, checkpoint, preset_name, device, gui, learn, guard)
+        spec = _policy_spec(
+            policy, checkpoint, preset_name, device, gui, learn, guard, slide_margin
+        )
         complicated = complicated_scenarios() if "complicated" in densities else []
         for path in complicated:
             load_scenario(path)
@@ -542,6 +573,7 @@ def test_clutter(
         bool, typer.Option("--learn", help="Test-time learning within each episode (VPG).")
     ] = False,
     guard: GuardOption = True,
+    slide_margin: SlideMarginOption = None,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
 ) -> None:
     """The paper's Table 1: min, medium, max clutter and the complicated scenarios."""
@@ -549,7 +581,9 @@ def test_clutter(
     from gsctl.scenarios import complicated_scenarios, load_scenario
 
     with user_errors():
-        spec = _policy_spec(policy, checkpoint, preset_name, device, False, learn, guard)
+        spec = _policy_spec(
+            policy, checkpoint, preset_name, device, False, learn, guard, slide_margin
+        )
         complicated = complicated_scenarios()
         for path in complicated:
             load_scenario(path)
@@ -590,6 +624,14 @@ def compare(
         bool, typer.Option("--no-eval", help="Compare the training curves only (no evaluation).")
     ] = False,
     guard: GuardOption = True,
+    slide_margin: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            help="Learned variants slide only if a slide's Q beats the best grasp's "
+            "by more than this (0: the plain argmax).",
+        ),
+    ] = 0.0,
 ) -> None:
     """Train and evaluate variants side by side (G&S, baseline, ResNet, ablations)."""
     from gsctl.compare import run_compare
@@ -598,7 +640,9 @@ def compare(
         folder = out or Path("results") / f"compare-{_stamp()}"
         table = run_compare(
             variants,
-            preset(preset_name.value).with_overrides(eval={"guard": guard}),
+            preset(preset_name.value).with_overrides(
+                eval={"guard": guard, "slide_margin": slide_margin}
+            ),
             episodes=episodes,
             eval_episodes=eval_episodes,
             seed=seed,
@@ -723,12 +767,18 @@ def ship(
     full: Annotated[
         bool, typer.Option("--full", help="Keep optimizer and counters, so it can be resumed.")
     ] = False,
+    slide_margin: Annotated[
+        float | None,
+        typer.Option(
+            min=0.0, help="Slide margin the shipped policy is evaluated with (default: the run's)."
+        ),
+    ] = None,
 ) -> None:
     """Write a run's weights as a deployable checkpoint with its training card."""
     from gsctl.training import ship_checkpoint
 
     with user_errors():
-        card = ship_checkpoint(run, out, results, full)
+        card = ship_checkpoint(run, out, results, full, slide_margin)
         console.print(f"wrote {out} and {card}")
 
 

@@ -615,6 +615,7 @@ def run_compare(
         "episodes": episodes if episodes is not None else config.train.episodes,
         "eval_episodes": eval_episodes if evaluate_variants else 0,
         "guard": config.eval.guard if evaluate_variants else None,
+        "slide_margin": config.eval.slide_margin if evaluate_variants else None,
         "categories": chosen if evaluate_variants else [],
         "pretrained": pretrained,
         "runs": {item.variant: str(item.run_dir) for item in learned},
@@ -643,7 +644,11 @@ def run_compare(
         else:
             checkpoint = item.run_dir / "checkpoints" / "latest.pt"
             # The evaluation protocol is the compare's, whatever the run stored.
-            protocol = {"guard": config.eval.guard, "guard_radius_m": config.eval.guard_radius_m}
+            protocol = {
+                "guard": config.eval.guard,
+                "guard_radius_m": config.eval.guard_radius_m,
+                "slide_margin": config.eval.slide_margin,
+            }
             spec = PolicySpec(
                 kind="learned",
                 config=item.config.with_overrides(eval=protocol),

@@ -157,6 +157,12 @@ class SimConfig:
     """Open PyBullet's GUI window (needs a display)."""
     belt_margin: float = 0.06
     """Belt width beyond each x side of the workspace, metres."""
+    rail_height: float = 0.02
+    """Height above the belt of the guard rail along the belt's edge on the robot's side,
+    metres; 0 for none. The rail's inner face is at the workspace's edge, so clutter cannot
+    spill into the circle the UR5's shoulder sweeps as the base turns (about 0.19 m)."""
+    rail_width: float = 0.01
+    """Thickness of that rail along x, metres."""
     belt_upstream: float = 0.9
     """Belt length upstream (+y) of the workspace's upstream edge, metres."""
     belt_runout: float = 0.06
@@ -256,6 +262,9 @@ class TrainConfig:
     """Training episodes (clutters cleared or cut off)."""
     objects: int = 10
     """Objects per training clutter (the paper's N)."""
+    objects_max: int = 0
+    """When above `objects`, each episode draws its object count uniformly from
+    objects..objects_max (from the episode's seed); 0 keeps every clutter at `objects`."""
     gamma: float = 0.5
     """Discount factor (the paper does not state it; VPG uses 0.5)."""
     lr: float = 1e-2
@@ -320,6 +329,9 @@ class EvalConfig:
     guard_radius_m: float = 0.02
     """Around such an action, positions of the same kind and rotation closer than this are
     ruled out too, metres (about one finger width)."""
+    slide_margin: float = 0.0
+    """A greedy learned policy slides only when the best slide's Q value beats the best
+    grasp's by more than this (Q units); 0 is the plain argmax of Eq. 3."""
 
 
 @dataclass(frozen=True)

@@ -243,25 +243,25 @@ class PolicySpec:
 
 
 class GreedyQPolicy(GuardedPolicy):
-    """Acts at the argmax of a Q-network's 3 x R maps (Eq. 3), skipping what `guard` rules
-    out; keeps the last maps (unmasked) for pictures."""
+    """Acts at the argmax of a Q-network's 3 x R maps (Eq. 3, with `slide_margin`, see
+    gsctl.agents.policy.greedy_with_margin), skipping what `guard` rules out; keeps the
+    last maps (unmasked) for pictures."""
 
-    def __init__(self, qnet: Any, guard: Any = None) -> None:
+    def __init__(self, qnet: Any, guard: Any = None, slide_margin: float = 0.0) -> None:
         self.qnet = qnet
         self.guard = guard
+        self.slide_margin = slide_margin
         self.last_q: np.ndarray | None = None
 
     def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator) -> Any:
         """Greedy decision for one observation."""
-        from gsctl.actions import Action
-        from gsctl.agents.policy import Decision
-        from gsctl.model.qnet import argmax_action
+        from gsctl.agents.policy import Decision, greedy_with_margin
 
         q = self.qnet.q_maps(obs["color"], obs["height"])
         self.last_q = q
         allowed = q if self.guard is None else self.guard.mask(q)
-        kind, rotation, row, col, value = argmax_action(allowed)
-        return Decision(Action(kind, rotation, row, col), float(value), False)
+        action, value = greedy_with_margin(allowed, self.slide_margin)
+        return Decision(action, value, False)
 
 
 class TestTimeLearner:
@@ -365,7 +365,7 @@ def build_policy(spec: PolicySpec) -> Any:
         config = config.with_overrides(eval=asdict(spec.config.eval))
         if spec.learn:
             return TestTimeLearner(config, qnet, spec.device)
-        return GreedyQPolicy(qnet, guard_for(config))
+        return GreedyQPolicy(qnet, guard_for(config), config.eval.slide_margin)
     raise EvaluationError(f"--policy: unknown policy {spec.kind!r}; expected one of {POLICIES}")
 
 

@@ -123,6 +123,14 @@ def epsilon_for(config: Config, episode: int) -> float:
     return t.epsilon_start + frac * (t.epsilon_end - t.epsilon_start)
 
 
+def episode_objects(config: Config, seed: int) -> int:
+    """Object count of the training clutter with episode seed `seed` (see TrainConfig)."""
+    t = config.train
+    if t.objects_max <= t.objects:
+        return t.objects
+    return int(np.random.default_rng([seed, t.objects_max]).integers(t.objects, t.objects_max + 1))
+
+
 def default_run_dir(config: Config, root: Path = Path("runs")) -> Path:
     """runs/<method>-<preset>-<seed>-<YYYYmmdd-HHMMSS>."""
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -325,7 +333,7 @@ class Trainer:
         cfg = self.config
         epsilon = epsilon_for(cfg, self.episode)
         seed = episode_seed(cfg.train.seed, TRAIN_CATEGORY, self.episode)
-        obs, info = self.env.reset(seed=seed, options={"objects": cfg.train.objects})
+        obs, info = self.env.reset(seed=seed, options={"objects": episode_objects(cfg, seed)})
         objects = int(info["objects"])
         outcomes: list[Outcome] = []
         losses: list[float] = []
@@ -463,7 +471,11 @@ def machine_description() -> dict[str, Any]:
 
 
 def ship_checkpoint(
-    run_dir: Path, out: Path, results: Path | None = None, full: bool = False
+    run_dir: Path,
+    out: Path,
+    results: Path | None = None,
+    full: bool = False,
+    slide_margin: float | None = None,
 ) -> Path:
     """Write a deployable checkpoint of a run and its training card (`out` with .json).
 
@@ -478,6 +490,9 @@ def ship_checkpoint(
         results: optional evaluation folder (summary.csv and run.json) whose
             figures go into the card.
         full: keep the learner state (optimizer, counters, random streams).
+        slide_margin: the `eval.slide_margin` the shipped policy is evaluated with
+            (None keeps the run's). An evaluation folder measured with another margin
+            is refused.
 
     Returns:
         The card's path.
@@ -499,6 +514,21 @@ def ship_checkpoint(
         }
     data = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
     progress = data["progress"]
+    # config.json is what a resume trains with (it may record fields the checkpoint predates).
+    config_path = run_dir / "config.json"
+    config = json.loads(config_path.read_text()) if config_path.is_file() else data["config"]
+    if slide_margin is not None:
+        data["config"] = {**data["config"], "eval": {**data["config"]["eval"]}}
+        data["config"]["eval"]["slide_margin"] = slide_margin
+        config = {**config, "eval": {**config["eval"], "slide_margin": slide_margin}}
+    shipped_margin = float(data["config"]["eval"].get("slide_margin", 0.0))
+    if evaluation is not None and "eval" in evaluation:
+        measured = float(evaluation["eval"].get("slide_margin", 0.0))
+        if measured != shipped_margin:
+            raise TrainingError(
+                f"--results: {results} was measured with slide margin {measured}, "
+                f"the shipped policy uses {shipped_margin} (see --slide-margin)"
+            )
     if full:
         shipped = data
     else:
@@ -517,9 +547,6 @@ def ship_checkpoint(
     machine.pop("torch_threads")
     if "torch_threads" in progress:
         machine["torch_threads"] = int(progress["torch_threads"])
-    # config.json is what a resume trains with (it may record fields the checkpoint predates).
-    config_path = run_dir / "config.json"
-    config = json.loads(config_path.read_text()) if config_path.is_file() else data["config"]
     card: dict[str, Any] = {
         "checkpoint": Path(out).name,
         "preset": data["config"]["preset"],

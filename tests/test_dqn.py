@@ -25,6 +25,7 @@ from gsctl.agents.policy import (
     epsilon_at,
     epsilon_greedy,
     greedy_action,
+    greedy_with_margin,
 )
 from gsctl.agents.replay import Transition
 from gsctl.agents.supervised import SupervisedLearner
@@ -401,3 +402,18 @@ def test_real_qnetwork_smoke_update():
     a = decision.action
     assert 0 <= a.kind < 3 and 0 <= a.rotation < cfg.model.rotations
     assert 0 <= a.row < pixels and 0 <= a.col < pixels and math.isfinite(decision.q_value)
+
+
+def test_slide_margin_biases_the_greedy_choice_toward_grasping():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q = rng.normal(size=(3, 4, 6, 6))
+        assert greedy_with_margin(q, 0.0) == greedy_action(q)
+    q = np.zeros((3, 4, 6, 6))
+    q[GRASP, 1, 2, 3] = 1.0
+    q[LEFT_SLIDE, 2, 4, 4] = 1.3
+    assert greedy_with_margin(q, 0.2)[0] == Action(LEFT_SLIDE, 2, 4, 4)
+    assert greedy_with_margin(q, 0.5) == (Action(GRASP, 1, 2, 3), 1.0)
+    # With every grasp ruled out (-inf), the best slide is taken whatever the margin.
+    q[GRASP] = -np.inf
+    assert greedy_with_margin(q, 10.0)[0] == Action(LEFT_SLIDE, 2, 4, 4)

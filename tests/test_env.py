@@ -160,6 +160,44 @@ def test_an_object_pushed_out_of_the_workspace_fails_the_slide():
         env.close()
 
 
+@pytest.mark.parametrize("rail_height", [0.02, 0.0])
+def test_the_rail_keeps_clutter_out_of_the_shoulders_circle(rail_height):
+    env = _lite_env(rail_height=rail_height)
+    try:
+        edge = -(env.config.workspace.half - 0.024)  # 2.4 cm inside the robot-side edge
+        specs = [ObjectSpec("cube", (edge, 0.0, 0.0)), ObjectSpec("cube", (0.1, -0.1, 0.0))]
+        env.reset(seed=0, options={"specs": specs})
+        row, col = _pixel(env, edge + 0.045, 0.0)
+        _, _, _, _, info = env.step(Action(LEFT_SLIDE, 0, row, col))  # pushes toward -x
+        assert info["changed"], info["reason"]
+        if rail_height == 0.0:
+            assert info["lost"] == 1  # off the belt's edge, toward the robot's base
+            return
+        assert info["lost"] == 0 and info["objects_left"] == 2, info["reason"]
+        cube = env.cell.objects()[0]
+        low_x = p.getAABB(cube, physicsClientId=env.cell.client)[0][0]
+        inner_face = env.config.workspace.origin_world[0] - env.config.workspace.half
+        assert low_x >= inner_face - 0.003
+        assert env.cell.rail in env.cell.obstacles()
+    finally:
+        env.close()
+
+
+def test_the_beam_sees_an_object_against_the_rail_but_not_the_rail():
+    cfg = lite()
+    cell = Cell(cfg.sim, cfg.workspace, 0)
+    try:
+        assert not cell.beam_broken()
+        half = cfg.workspace.half
+        (cube,) = cell.load([ObjectSpec("cube", (-half + 0.026, half - 0.03, 0.0))])
+        assert not cell.beam_broken()
+        against = cell.to_world(-half + 0.026, -half, 0.025)
+        p.resetBasePositionAndOrientation(cube, against, (0, 0, 0, 1), physicsClientId=cell.client)
+        assert cell.beam_broken()
+    finally:
+        cell.close()
+
+
 def test_no_change_limit_truncates():
     env = _lite_env(no_change_limit=2)
     try:

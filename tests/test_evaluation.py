@@ -1,5 +1,6 @@
 """gsctl eval / test-clutter: policies, CSV contracts, reproducibility, videos, Q-map pictures."""
 
+import json
 import math
 
 import cv2
@@ -135,3 +136,22 @@ def test_test_time_learning_updates_within_an_episode_only(tmp_path):
 def test_heatmaps_need_a_learned_policy(tmp_path):
     result = runner.invoke(app, ["eval", "--policy", "random", "--heatmaps", str(tmp_path)])
     assert result.exit_code == 1 and "--heatmaps" in result.output
+
+
+def test_a_large_slide_margin_keeps_a_learned_policy_to_grasps(tmp_path):
+    config = smoke()
+    ckpt = _checkpoint(tmp_path, config)
+    scene = _scenario(tmp_path, "pair", [("cube", -0.08, 0.0), ("cylinder", 0.08, 0.05)])
+    out = tmp_path / "out"
+    result = runner.invoke(
+        app,
+        ["eval", "--checkpoint", str(ckpt), "--scenario", str(scene), "--episodes", "2",
+         "--slide-margin", "1e6", "--out", str(out)],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    rows = read_csv(out / "episodes.csv")
+    assert all(int(r["slides"]) == 0 and int(r["grasps"]) >= 1 for r in rows)
+    recorded = json.loads((out / "run.json").read_text())["eval"]
+    assert recorded["slide_margin"] == 1e6 and recorded["guard"] is True
+    refused = runner.invoke(app, ["eval", "--checkpoint", str(ckpt), "--slide-margin", "-1"])
+    assert refused.exit_code != 0 and "--slide-margin" in refused.output

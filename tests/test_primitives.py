@@ -8,7 +8,7 @@ import pytest
 from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Outcome, reward
 from gsctl.config import lite
 from gsctl.sim.cell import Cell
-from gsctl.sim.primitives import grasp, slide
+from gsctl.sim.primitives import _Abort, _Motion, grasp, slide
 from gsctl.sim.shapes import SHAPES, ObjectSpec
 
 CUBE = SHAPES["cube"].footprint[0]
@@ -151,3 +151,21 @@ def test_grasp_with_ompl_planner(config):
         assert c.in_basket(cube)
     finally:
         c.close()
+
+
+def test_a_swing_blocked_one_way_is_planned_the_other_way_around(config):
+    # Without the rail, a cuboid resting at the belt's robot-side edge lies in the circle the
+    # shoulder sweeps: the base cannot turn from home toward the belt through it.
+    cfg = config.with_overrides(sim={"rail_height": 0.0})
+    cell = Cell(cfg.sim, cfg.workspace, seed=0)
+    try:
+        cell.load([ObjectSpec("cuboid", (-cfg.workspace.half + 0.01, -0.054, 0.0))])
+        motion = _Motion(cell)
+        with pytest.raises(_Abort, match="no collision-free path"):
+            motion.plan(cell.ready_q, turn_around=False)
+        path = motion.plan(cell.ready_q)
+        turned = path[-1][0] - cell.ready_q[0]
+        assert abs(abs(turned) - 2 * np.pi) < 1e-9
+        np.testing.assert_allclose(path[-1][1:], cell.ready_q[1:])
+    finally:
+        cell.close()

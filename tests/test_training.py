@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
@@ -15,7 +16,7 @@ from gsctl.cli import app
 from gsctl.config import smoke
 from gsctl.evaluation import load_learned
 from gsctl.results import load_checkpoint, read_csv
-from gsctl.training import EPISODE_COLUMNS, STEP_COLUMNS, epsilon_for
+from gsctl.training import EPISODE_COLUMNS, STEP_COLUMNS, episode_objects, epsilon_for
 
 runner = CliRunner()
 CONTRACT_STEP_COLUMNS = [
@@ -85,6 +86,23 @@ def test_smoke_train_writes_every_file(tmp_path):
         result.exit_code == 1 and "run.json" in result.output and "Traceback" not in result.output
     )
     assert not refused.exists() and not refused.with_suffix(".json").exists()
+
+    # A slide margin travels with the shipped policy; results measured without it are refused.
+    (tmp_path / "eval" / "run.json").write_text(json.dumps({"eval": {"slide_margin": 0.0}}))
+    result = runner.invoke(
+        app,
+        ["ship", str(run), "--out", str(refused), "--results", str(tmp_path / "eval"),
+         "--slide-margin", "0.2"],
+    )  # fmt: skip
+    assert result.exit_code == 1 and "slide margin" in result.output
+    assert not refused.exists()
+    result = runner.invoke(app, ["ship", str(run), "--out", str(refused), "--slide-margin", "0.2"])
+    assert result.exit_code == 0, result.output
+    config, _ = load_learned(str(refused))
+    assert config.eval.slide_margin == 0.2
+    assert json.loads(refused.with_suffix(".json").read_text())["config"]["eval"] == asdict(
+        config.eval
+    )
 
 
 def test_resume_continues_with_the_runs_own_preset(tmp_path):
@@ -177,3 +195,18 @@ def test_init_refuses_a_checkpoint_of_another_network(tmp_path):
     assert result.exit_code == 1
     assert "model settings differ" in result.output and "Traceback" not in result.output
     assert not other.exists()
+
+
+def test_mixed_densities_draw_each_clutter_size_from_the_episode_seed(tmp_path):
+    mixed = smoke().with_overrides(train={"objects": 3, "objects_max": 6})
+    counts = [episode_objects(mixed, seed) for seed in range(200)]
+    assert set(counts) == {3, 4, 5, 6}
+    assert counts == [episode_objects(mixed, seed) for seed in range(200)]
+    assert {episode_objects(smoke(), seed) for seed in range(20)} == {smoke().train.objects}
+    result = runner.invoke(
+        app,
+        ["train", "--preset", "smoke", "--objects", "4", "--objects-max", "3",
+         "--run-dir", str(tmp_path / "run")],
+    )  # fmt: skip
+    assert result.exit_code == 1 and "--objects-max" in result.output
+    assert "Traceback" not in result.output and not (tmp_path / "run").exists()

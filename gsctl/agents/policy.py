@@ -102,6 +102,36 @@ def greedy_action(q: np.ndarray) -> tuple[Action, float]:
     return Action(kind, rotation, row, col), float(q[kind, rotation, row, col])
 
 
+def greedy_with_margin(q: np.ndarray, slide_margin: float) -> tuple[Action, float]:
+    """Eq. 3 with a bias toward grasping: the best grasp, unless the best slide's value
+    exceeds it by more than `slide_margin` (then that slide). A margin of 0 is exactly
+    `greedy_action`; non-finite values never win.
+
+    A grasp that succeeds places an object at once, while a slide only prepares one, and
+    the Q values of a small network trained on a few hundred episodes are noisy: where
+    the two are close, the grasp is the better bet for objects placed per action.
+
+    Args:
+        q: (3, R, H, W) Q maps.
+        slide_margin: Q units a slide must win by, >= 0.
+
+    Returns:
+        The chosen action and its value.
+    """
+    _check_maps(q)
+    if not np.isfinite(q[GRASP]).any():
+        return greedy_action(q)
+    grasp, grasp_value = best_in_kind(q, GRASP)
+    slides = q.copy()
+    slides[GRASP] = -np.inf
+    if not np.isfinite(slides).any():
+        return grasp, grasp_value
+    slide, slide_value = greedy_action(slides)
+    if slide_value > grasp_value + slide_margin:
+        return slide, slide_value
+    return grasp, grasp_value
+
+
 def epsilon_greedy(q: np.ndarray, epsilon: float, rng: np.random.Generator) -> Decision:
     """Epsilon-greedy choice over (3, R, H, W) Q maps (see the module docstring).
 

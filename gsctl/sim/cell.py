@@ -5,7 +5,9 @@ and SimConfig hold every number): the floor is z = 0; the belt is a static box w
 the belt surface at `ws.origin_world[2]`, wider than the workspace along x and long along y,
 extending upstream (+y) so belt-fed clutter can ride in; its IR beam lies across the belt at
 the workspace's downstream edge (workspace y = -ws.half), a few millimetres above the belt;
-the basket is an open box on a stand beside the robot, outside the belt.
+a low guard rail runs along the belt's edge on the robot's side, its inner face just outside
+the workspace's edge (`sim.rail_height`); the basket is an open box on a stand beside the robot,
+outside the belt.
 
 The belt is driven by velocity: PyBullet has no moving-surface contact, so while the belt
 runs, every object touching it gets the belt's surface velocity (0, -belt_speed) as the
@@ -60,6 +62,9 @@ ELBOW_FRAME = 2
 """DH frame at the elbow joint (after the base and shoulder transforms)."""
 PLAN_SEED_STRIDE = 100003
 """Spacing of the planning seeds of consecutive cell seeds (above any episode's query count)."""
+RAIL_GAP = 0.001
+"""Gap between the workspace's edge and the rail's inner face, metres: points on that face
+would otherwise fall into the heightmap's edge column."""
 LOST_BELOW = 0.02
 """An object whose centre is this far below the belt surface has fallen off, metres."""
 
@@ -159,6 +164,7 @@ class Cell:
         ]
         self.belt = self._static_box(tuple(half), tuple(centre), BELT_COLOR)
         p.changeDynamics(self.belt, -1, lateralFriction=self.sim.belt_friction, physicsClientId=c)
+        self.rail = self._make_rail()
         self.basket, self.basket_inner = self._make_basket()
         self.robot = Robot(c, self.sim, self.ws)
         self.robot.reset_q(self.robot.home_q)
@@ -267,6 +273,25 @@ class Cell:
             (ox + h + s.belt_margin, oy + h + s.belt_upstream, oz),
         )
 
+    def _make_rail(self) -> int | None:
+        """The guard rail on the belt's robot-side edge (None when `sim.rail_height` is 0).
+
+        Without it, clutter pushed or spilled toward the robot can come to rest inside the
+        circle the shoulder sweeps when the base turns, and then every swing between the
+        belt and the basket collides: the arm is stuck for the rest of the episode.
+        """
+        s, belt = self.sim, self.belt_box
+        if s.rail_height <= 0.0:
+            return None
+        inner = self.ws.origin_world[0] - self.ws.half - RAIL_GAP
+        half = (s.rail_width / 2.0, (belt.high[1] - belt.low[1]) / 2.0, s.rail_height / 2.0)
+        centre = (
+            inner - s.rail_width / 2.0,
+            (belt.high[1] + belt.low[1]) / 2.0,
+            belt.high[2] + s.rail_height / 2.0,
+        )
+        return self._static_box(half, centre, BELT_COLOR)
+
     def _make_basket(self) -> tuple[int, Box]:
         """The basket: a stand whose top is the basket floor, and four walls; one static body."""
         s, c = self.sim, self.client
@@ -354,8 +379,10 @@ class Cell:
         ox, oy, oz = self.ws.origin_world
         y = oy - self.ws.half
         z = oz + self.sim.beam_height
-        start = (self.belt_box.low[0], y, z)
-        end = (self.belt_box.high[0], y, z)
+        # Cast from the far edge toward the rail: an object anywhere on the beam, even one
+        # resting against the rail, is hit before the rail itself.
+        start = (self.belt_box.high[0], y, z)
+        end = (self.belt_box.low[0], y, z)
         hit = p.rayTest(start, end, physicsClientId=self.client)[0]
         return hit[0] in self._objects
 
@@ -365,8 +392,10 @@ class Cell:
         return max(0.0, max(tops, default=self.belt_z) - self.belt_z)
 
     def obstacles(self, exclude: Sequence[int] = ()) -> list[int]:
-        """Bodies the arm must keep clear of: belt, basket and the objects not in `exclude`."""
-        return [self.belt, self.basket, *(b for b in self._objects if b not in exclude)]
+        """Bodies the arm must keep clear of: belt, rail, basket and the objects not in
+        `exclude`."""
+        fixed = [self.belt] + ([self.rail] if self.rail is not None else []) + [self.basket]
+        return [*fixed, *(b for b in self._objects if b not in exclude)]
 
     # Objects.
 

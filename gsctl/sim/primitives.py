@@ -22,12 +22,13 @@ Both primitives judge change the same way: the heightmap after the action differ
 one before by more than `change_height_m` on at least `change_area_m2`.
 
 Motion. Free-space moves follow planner paths checked collision-free (with
-`collision_margin`) against the belt, the basket and the objects: home -> above p', and the
-part of the descent above the highest obstacle under the gripper (probed along the vertical
-line), and the way home. With `sim.teleport_free_space` the arm jumps to the end of such a
-verified move without stepping physics: nothing can touch along a collision-free path, so only
-time is skipped; likewise the fingers open or close instantly while they touch nothing (at
-home, and when letting an object go). The contact phases are simulated: the last
+`collision_margin`) against the belt, its rail, the basket and the objects: home -> above p',
+and the part of the descent above the highest obstacle under the gripper (probed along the
+vertical line), and the way home; a goal no path reaches is also tried with the base joint a
+turn the other way (`_Motion.plan`). With `sim.teleport_free_space` the arm jumps to the end
+of such a verified move without stepping physics: nothing can touch along a collision-free
+path, so only time is skipped; likewise the fingers open or close instantly while they touch
+nothing (at home, and when letting an object go). The contact phases are simulated: the last
 `contact_clearance` of the descent and below, closing on the object, the lift, the carry to
 the basket (so a weak grasp can slip on the way), the push, and the retreat from the scene.
 
@@ -110,9 +111,23 @@ class _Motion:
             self_pairs=self.cell.self_pairs,
         )
 
-    def plan(self, goal: np.ndarray, exclude: tuple[int, ...] = ()) -> list[np.ndarray]:
-        """A collision-free joint path from the current configuration to `goal`."""
+    def plan(
+        self, goal: np.ndarray, exclude: tuple[int, ...] = (), turn_around: bool = True
+    ) -> list[np.ndarray]:
+        """A collision-free joint path from the current configuration to `goal`.
+
+        The base joint turns a full circle either way, so the same tool pose is also
+        reached with the base a turn (2 pi) the other way: an object next to the shoulder
+        can block the swing one way and not the other. With `turn_around` that goal is
+        planned for when the first finds no path.
+        """
         start = self.robot.q()
+        goals = [np.asarray(goal, dtype=float)]
+        if turn_around:
+            other = goals[0].copy()
+            other[0] -= math.copysign(2.0 * math.pi, other[0] - start[0])
+            if PRACTICAL_LIMITS[0, 0] <= other[0] <= PRACTICAL_LIMITS[0, 1]:
+                goals.append(other)
         checker = self.checker(exclude)
         planner = make_planner(
             self.sim.planner,
@@ -123,12 +138,13 @@ class _Motion:
             resolution=self.sim.plan_resolution,
         )
         try:
-            path = planner.plan(start, goal, self.sim.planning_time)
+            for candidate in goals:
+                path = planner.plan(start, candidate, self.sim.planning_time)
+                if path is not None:
+                    return path
         finally:
             checker.set_joints(start)
-        if path is None:
-            raise _Abort("no collision-free path")
-        return path
+        raise _Abort("no collision-free path")
 
     def follow(self, path: list[np.ndarray], simulate: bool = False) -> None:
         """Execute a planned path: teleport to its end, or track it with physics."""
@@ -265,7 +281,7 @@ class _Motion:
         if self.cell.belt_box.contains_xy(self.robot.tool_position()):
             self.ascend()
         try:
-            self.follow(self.plan(self.robot.home_q))
+            self.follow(self.plan(self.robot.home_q, turn_around=False))
         except _Abort:
             # No verified path (the arm may still touch something): jump home without
             # stepping, so nothing gets pushed on the way.
