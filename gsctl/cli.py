@@ -444,7 +444,10 @@ def _run_evaluation(
         "checkpoint": spec.checkpoint,
         "episodes": len(jobs),
         "seed_of_first_episode": jobs[0].seed if jobs else None,
-        "eval": asdict(spec.config.eval),
+        # The protocol; episodes and seed are the command's, recorded above.
+        "eval": {
+            k: v for k, v in asdict(spec.config.eval).items() if k not in ("episodes", "seed")
+        },
     }
     atomic_write_text(out / "run.json", json.dumps(run_info, indent=2) + "\n")
     console.print(_summary_table(f"{title} ({spec.kind})", summary))
