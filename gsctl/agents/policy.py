@@ -26,7 +26,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from gsctl.actions import GRASP, Action
+from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action
 from gsctl.config import ACTION_NAMES, Config, TrainConfig
 
 Observation = Mapping[str, np.ndarray]
@@ -122,11 +122,10 @@ def greedy_with_margin(q: np.ndarray, slide_margin: float) -> tuple[Action, floa
     if not np.isfinite(q[GRASP]).any():
         return greedy_action(q)
     grasp, grasp_value = best_in_kind(q, GRASP)
-    slides = q.copy()
-    slides[GRASP] = -np.inf
-    if not np.isfinite(slides).any():
+    slides = [best_in_kind(q, k) for k in (LEFT_SLIDE, RIGHT_SLIDE) if np.isfinite(q[k]).any()]
+    if not slides:
         return grasp, grasp_value
-    slide, slide_value = greedy_action(slides)
+    slide, slide_value = max(slides, key=lambda best: best[1])  # first (left) on ties
     if slide_value > grasp_value + slide_margin:
         return slide, slide_value
     return grasp, grasp_value
