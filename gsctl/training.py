@@ -518,9 +518,11 @@ def ship_checkpoint(
     config_path = run_dir / "config.json"
     config = json.loads(config_path.read_text()) if config_path.is_file() else data["config"]
     if slide_margin is not None:
-        data["config"] = {**data["config"], "eval": {**data["config"]["eval"]}}
-        data["config"]["eval"]["slide_margin"] = slide_margin
-        config = {**config, "eval": {**config["eval"], "slide_margin": slide_margin}}
+
+        def with_margin(cfg: dict[str, Any]) -> dict[str, Any]:
+            return {**cfg, "eval": {**cfg["eval"], "slide_margin": slide_margin}}
+
+        data["config"], config = with_margin(data["config"]), with_margin(config)
     shipped_margin = float(data["config"]["eval"].get("slide_margin", 0.0))
     if evaluation is not None and "eval" in evaluation:
         measured = float(evaluation["eval"].get("slide_margin", 0.0))
