@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import mmap
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -21,6 +22,7 @@ from gsctl.bench import (
     BenchError,
     PeakMemory,
     bench_table,
+    current_rss,
     grasp_action,
     run_bench,
     run_memory_step,
@@ -116,6 +118,13 @@ def test_check_results_rejects_a_missing_ratio() -> None:
         check_results(results)
 
 
+def _touched_block() -> mmap.mmap:
+    """A fresh anonymous mapping of BLOCK_MIB with every page written, so it is resident."""
+    block = mmap.mmap(-1, BLOCK_MIB * MIB)
+    np.frombuffer(block, dtype=np.uint8)[:] = 1
+    return block
+
+
 @pytest.mark.parametrize("method", ["hwm", "sample"])
 def test_peak_memory_sees_a_transient_block(method: str) -> None:
     if method == "hwm":
@@ -123,12 +132,20 @@ def test_peak_memory_sees_a_transient_block(method: str) -> None:
             Path("/proc/self/clear_refs").write_text("5")
         except OSError:
             pytest.skip("the peak-RSS counter cannot be reset on this system")
+    before = current_rss()
+    probe = _touched_block()
+    shown = current_rss() - before
+    probe.close()
+    if shown < 0.75 * BLOCK_MIB * MIB:
+        # Some sandboxes report a resident set that written pages do not raise; there is
+        # nothing for PeakMemory to see.
+        pytest.skip(f"/proc/self/statm showed {shown} of {BLOCK_MIB} MiB written pages")
     with PeakMemory("cpu", method=method) as idle:
         pass
     with PeakMemory("cpu", method=method) as busy:
-        block = np.ones(BLOCK_MIB * MIB, dtype=np.uint8)
+        block = _touched_block()
         time.sleep(0.02)  # the sampler needs a few periods to see it
-        del block
+        block.close()
     assert busy.added >= 0.75 * BLOCK_MIB * MIB
     assert busy.peak >= busy.baseline + busy.added
     assert idle.added < 0.25 * BLOCK_MIB * MIB
