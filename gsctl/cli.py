@@ -60,6 +60,7 @@ class Density(StrEnum):
     medium = "medium"
     max = "max"
     complicated = "complicated"
+    packed = "packed"
 
 
 class PolicyName(StrEnum):
@@ -192,6 +193,12 @@ def train(
             min=1, help="Draw each clutter's object count from --objects..this (mixed densities)."
         ),
     ] = None,
+    packed_fraction: Annotated[
+        float | None,
+        typer.Option(
+            help="Share of episodes, 0 to 1, that start from a packed grid instead of clutter."
+        ),
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the whole run.")] = 0,
     lr: Annotated[float | None, typer.Option(help="SGD learning rate, above 0 (preset's).")] = None,
     no_slide_rewards: Annotated[
@@ -259,6 +266,10 @@ def train(
                     f"--objects-max: expected at least --objects ({low}), got {objects_max}"
                 )
             train_over["objects_max"] = objects_max
+        if packed_fraction is not None:
+            if not 0.0 <= packed_fraction <= 1.0:
+                raise ConfigError(f"--packed-fraction: expected 0 to 1, got {packed_fraction}")
+            train_over["packed_fraction"] = packed_fraction
         if lr is not None:
             if not lr > 0:
                 raise ConfigError(f"--lr: expected a learning rate above 0, got {lr}")

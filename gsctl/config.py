@@ -28,6 +28,9 @@ ACTION_NAMES: tuple[str, ...] = ("grasp", "left_slide", "right_slide")
 DENSITIES: dict[str, tuple[int, int]] = {"min": (6, 10), "medium": (15, 20), "max": (25, 30)}
 """Random clutter densities: inclusive object-count ranges."""
 
+PACKED = "packed"
+"""Scene kind of a random packed grid that the jaws cannot enter (gsctl.scenarios.packed_layout)."""
+
 PRESETS: tuple[str, ...] = ("paper", "lite", "smoke")
 
 BACKBONES: tuple[str, ...] = ("densenet121", "resnet101", "dense_lite", "res_lite")
@@ -265,6 +268,9 @@ class TrainConfig:
     objects_max: int = 0
     """When above `objects`, each episode draws its object count uniformly from
     objects..objects_max (from the episode's seed); 0 keeps every clutter at `objects`."""
+    packed_fraction: float = 0.0
+    """Share of training episodes, drawn from each episode's seed, that start from a packed
+    grid (see gsctl.scenarios.packed_layout) instead of random clutter; 0 trains on clutter."""
     gamma: float = 0.5
     """Discount factor (the paper does not state it; VPG uses 0.5)."""
     lr: float = 1e-2

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from gsctl.agents.policy import GuardedPolicy, guard_for
-from gsctl.config import DENSITIES, Config, ConfigError
+from gsctl.config import DENSITIES, PACKED, Config, ConfigError
 from gsctl.results import write_csv
 
 EPISODE_COLUMNS: tuple[str, ...] = (
@@ -204,13 +204,13 @@ def plan_jobs(
             for i in range(max(episodes, len(files))):
                 path = files[i % len(files)]
                 jobs.append(EpisodeJob("complicated", str(path), i, episode_seed(seed, density, i)))
-        elif density in DENSITIES:
+        elif density in DENSITIES or density == PACKED:
             for i in range(episodes):
                 jobs.append(EpisodeJob(density, "", i, episode_seed(seed, density, i)))
         else:
             raise EvaluationError(
                 f"--density: unknown density {density!r}; expected one of "
-                f"{', '.join((*DENSITIES, 'complicated'))}"
+                f"{', '.join((*DENSITIES, 'complicated', PACKED))}"
             )
     for path in scenarios:
         name = f"scenario:{Path(path).stem}"

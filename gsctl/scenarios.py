@@ -75,6 +75,22 @@ PANEL_GAP = 8
 """White gap between the panels of a scenario picture, pixels."""
 MIN_HEIGHT_SCALE = 0.05
 """Smallest height range of the colour-mapped heightmap panel, metres."""
+PACKED_SHAPES: tuple[str, ...] = ("cube", "cuboid", "plank", "pillar", "half_cylinder")
+"""Shapes a packed grid is made of (one per grid); their footprints tile without overlap."""
+PACKED_ROWS = (2, 3)
+"""Inclusive range of a packed grid's rows."""
+PACKED_COLS = (2, 4)
+"""Inclusive range of a packed grid's columns."""
+PACKED_GAP_M = (0.001, 0.004)
+"""Inclusive range of the gap between neighbours in a grid, metres: thinner than a finger."""
+PACKED_FREE = (0, 3)
+"""Inclusive range of free objects scattered beside a packed grid."""
+PACKED_EDGE_M = 0.005
+"""Least distance from every footprint corner to the workspace edge, metres."""
+PACKED_CLEARANCE_M = 0.03
+"""Least gap between the bounding circles of a free object and anything else, metres."""
+PACKED_TRIES = 64
+"""Random placements tried for a grid, or for one free object, before giving up on it."""
 
 
 class ScenarioError(ValueError):
@@ -411,6 +427,93 @@ def random_clutter(
         circles[k] = (x, y, radius)
         tops[k] = z + info.height
         specs.append(ObjectSpec(shape=shape, position=(x, y, float(z)), yaw=yaw, color=color))
+    return specs
+
+
+def _inside(corners: np.ndarray, ws: WorkspaceConfig) -> bool:
+    return bool(np.all(np.abs(corners) <= ws.half - PACKED_EDGE_M))
+
+
+def _packed_grid(
+    rng: np.random.Generator, ws: WorkspaceConfig
+) -> tuple[str, list[tuple[float, float]], float] | None:
+    """A shape, footprint centres (x, y) and a yaw for one grid that fits the workspace."""
+    shape = PACKED_SHAPES[int(rng.integers(len(PACKED_SHAPES)))]
+    fx, fy = SHAPES[shape].footprint
+    rows = int(rng.integers(PACKED_ROWS[0], PACKED_ROWS[1] + 1))
+    cols = int(rng.integers(PACKED_COLS[0], PACKED_COLS[1] + 1))
+    gap = float(rng.uniform(*PACKED_GAP_M))
+    # Local grid: columns along the shape's x, rows along its y, centred on the origin.
+    local = np.array(
+        [
+            ((c - (cols - 1) / 2) * (fx + gap), (r - (rows - 1) / 2) * (fy + gap))
+            for r in range(rows)
+            for c in range(cols)
+        ]
+    )
+    for _ in range(PACKED_TRIES):
+        yaw = float(rng.uniform(0.0, 360.0))
+        cos, sin = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
+        centre = rng.uniform(-ws.half, ws.half, size=2)
+        points = local @ np.array([[cos, sin], [-sin, cos]]) + centre
+        if all(_inside(footprint_corners(shape, x, y, yaw), ws) for x, y in points):
+            return shape, [(float(x), float(y)) for x, y in points], yaw
+    return None
+
+
+def packed_layout(rng: np.random.Generator, ws: WorkspaceConfig) -> list[ObjectSpec]:
+    """A locked scene drawn at random: a grid of one shape packed tighter than a finger.
+
+    The grid (PACKED_ROWS x PACKED_COLS objects of one of PACKED_SHAPES, gaps in
+    PACKED_GAP_M) stands at a random place and yaw wholly inside the workspace. With
+    two or more rows and columns, no grid object has both opposite faces free along
+    either of its axes, so a slide has to open the grid before a straight grasp can.
+    PACKED_FREE free objects of any shape lie apart from it. Nothing starts in
+    contact (every object rests on the belt, z = 0), so no settling is needed; the
+    same rng state gives the same scene.
+
+    Args:
+        rng: the only source of randomness.
+        ws: the workspace the scene must fit.
+
+    Returns:
+        The specs, grid first.
+
+    Raises:
+        ScenarioError: no grid of the drawn size fits this workspace.
+    """
+    first_hue = rng.random()
+    grid = None
+    for _ in range(PACKED_TRIES):
+        grid = _packed_grid(rng, ws)
+        if grid is not None:
+            break
+    if grid is None:
+        raise ScenarioError(f"packed layout: no grid fits a {ws.size_m} m workspace")
+    shape, centres, yaw = grid
+    specs = []
+    for k, (x, y) in enumerate(centres):
+        color = _clutter_color((first_hue + k * GOLDEN_RATIO_CONJUGATE) % 1.0, rng)
+        specs.append(ObjectSpec(shape=shape, position=(x, y, 0.0), yaw=yaw, color=color))
+    radius = math.hypot(*SHAPES[shape].footprint) / 2.0
+    circles = [(x, y, radius) for x, y in centres]
+    for k in range(int(rng.integers(PACKED_FREE[0], PACKED_FREE[1] + 1))):
+        free = SHAPE_NAMES[int(rng.integers(len(SHAPE_NAMES)))]
+        free_radius = math.hypot(*SHAPES[free].footprint) / 2.0
+        free_yaw = float(rng.uniform(0.0, 360.0))
+        color = _clutter_color((first_hue + (len(centres) + k) * GOLDEN_RATIO_CONJUGATE) % 1.0, rng)
+        for _ in range(PACKED_TRIES):
+            x, y = (float(v) for v in rng.uniform(-ws.half, ws.half, size=2))
+            apart = all(
+                math.hypot(x - cx, y - cy) >= cr + free_radius + PACKED_CLEARANCE_M
+                for cx, cy, cr in circles
+            )
+            if apart and _inside(footprint_corners(free, x, y, free_yaw), ws):
+                specs.append(
+                    ObjectSpec(shape=free, position=(x, y, 0.0), yaw=free_yaw, color=color)
+                )
+                circles.append((x, y, free_radius))
+                break
     return specs
 
 

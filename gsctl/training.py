@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from gsctl.actions import Outcome, succeeded
-from gsctl.config import Config, ConfigError
+from gsctl.config import PACKED, Config, ConfigError
 from gsctl.evaluation import checkpoint_config, episode_metrics, episode_seed
 from gsctl.results import (
     CHECKPOINT_FORMAT,
@@ -129,6 +129,18 @@ def episode_objects(config: Config, seed: int) -> int:
     if t.objects_max <= t.objects:
         return t.objects
     return int(np.random.default_rng([seed, t.objects_max]).integers(t.objects, t.objects_max + 1))
+
+
+PACKED_STREAM = 7
+"""Extra seed word of the draw that decides whether a training episode is a packed grid."""
+
+
+def episode_options(config: Config, seed: int) -> dict[str, Any]:
+    """Reset options of the training episode with episode seed `seed` (see TrainConfig)."""
+    fraction = config.train.packed_fraction
+    if fraction > 0 and np.random.default_rng([seed, PACKED_STREAM]).random() < fraction:
+        return {"density": PACKED}
+    return {"objects": episode_objects(config, seed)}
 
 
 def default_run_dir(config: Config, root: Path = Path("runs")) -> Path:
@@ -333,7 +345,7 @@ class Trainer:
         cfg = self.config
         epsilon = epsilon_for(cfg, self.episode)
         seed = episode_seed(cfg.train.seed, TRAIN_CATEGORY, self.episode)
-        obs, info = self.env.reset(seed=seed, options={"objects": episode_objects(cfg, seed)})
+        obs, info = self.env.reset(seed=seed, options=episode_options(cfg, seed))
         objects = int(info["objects"])
         outcomes: list[Outcome] = []
         losses: list[float] = []

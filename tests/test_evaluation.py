@@ -155,3 +155,18 @@ def test_a_large_slide_margin_keeps_a_learned_policy_to_grasps(tmp_path):
     assert recorded["slide_margin"] == 1e6 and recorded["guard"] is True
     refused = runner.invoke(app, ["eval", "--checkpoint", str(ckpt), "--slide-margin", "-1"])
     assert refused.exit_code != 0 and "--slide-margin" in refused.output
+
+
+def test_packed_density_runs_random_packed_grids(tmp_path):
+    out = tmp_path / "out"
+    result = runner.invoke(
+        app,
+        ["eval", "--policy", "heuristic", "--preset", "smoke", "--density", "packed",
+         "--episodes", "2", "--seed", "3", "--out", str(out)],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    rows = read_csv(out / "episodes.csv")
+    (summary,) = read_csv(out / "summary.csv")
+    assert [r["category"] for r in rows] == ["packed", "packed"]
+    assert rows[0]["seed"] != rows[1]["seed"] and all(int(r["objects"]) >= 4 for r in rows)
+    assert summary["category"] == "packed" and summary["episodes"] == "2"

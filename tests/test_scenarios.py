@@ -13,7 +13,7 @@ import pybullet as p
 import pytest
 
 import gsctl
-from gsctl.config import DENSITIES, SimConfig, WorkspaceConfig
+from gsctl.config import DENSITIES, FINGER_THICKNESS_M, SimConfig, WorkspaceConfig
 from gsctl.scenarios import (
     Scenario,
     ScenarioError,
@@ -22,6 +22,7 @@ from gsctl.scenarios import (
     complicated_scenarios,
     density_objects,
     load_scenario,
+    packed_layout,
     random_clutter,
     render_scenario,
     settle,
@@ -348,3 +349,39 @@ def test_render_scenario_refuses_a_bad_file(tmp_path):
     with pytest.raises(ScenarioError, match="no objects"):
         render_scenario(path, tmp_path / "x.png", WS, SIM)
     assert not (tmp_path / "x.png").exists()
+
+
+def test_packed_layout_is_reproducible_and_inside_the_workspace():
+    layouts = [packed_layout(np.random.default_rng(seed), WS) for seed in range(30)]
+    assert layouts[3] == packed_layout(np.random.default_rng(3), WS) and layouts[3] != layouts[4]
+    for specs in layouts:
+        grid = [s for s in specs if s.shape == specs[0].shape and s.yaw == specs[0].yaw]
+        assert len(grid) >= 4
+        for spec in specs:
+            x, y, z = spec.position
+            assert z == 0.0
+            assert np.abs(footprint_corners(spec.shape, x, y, spec.yaw)).max() < WS.half
+    assert len({specs[0].shape for specs in layouts}) >= 4
+
+
+def test_packed_grid_leaves_no_room_for_a_finger_and_stays_put():
+    specs = packed_layout(np.random.default_rng(5), WS)
+    grid = [s for s in specs if s.shape == specs[0].shape and s.yaw == specs[0].yaw]
+    with bare_world(WS, SIM) as client:
+        bodies = spawn_objects(client, specs, WS)
+        grid_bodies = bodies[: len(grid)]
+        assert min(_min_gaps(client, bodies)) >= -SIM.scenario_penetration_tol
+        # Every grid object has a neighbour nearer than a finger is thick.
+        for body in grid_bodies:
+            nearest = min(
+                pt[8]
+                for other in grid_bodies
+                if other != body
+                for pt in p.getClosestPoints(body, other, 0.05, physicsClientId=client)
+            )
+            assert nearest < FINGER_THICKNESS_M / 2
+        start = [p.getBasePositionAndOrientation(b, physicsClientId=client)[0] for b in bodies]
+        settle(client, bodies, SIM)
+        for body, before in zip(bodies, start, strict=True):
+            after = p.getBasePositionAndOrientation(body, physicsClientId=client)[0]
+            assert math.dist(before[:2], after[:2]) < 0.005

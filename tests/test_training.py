@@ -16,7 +16,13 @@ from gsctl.cli import app
 from gsctl.config import smoke
 from gsctl.evaluation import load_learned
 from gsctl.results import load_checkpoint, read_csv
-from gsctl.training import EPISODE_COLUMNS, STEP_COLUMNS, episode_objects, epsilon_for
+from gsctl.training import (
+    EPISODE_COLUMNS,
+    STEP_COLUMNS,
+    episode_objects,
+    episode_options,
+    epsilon_for,
+)
 
 runner = CliRunner()
 CONTRACT_STEP_COLUMNS = [
@@ -210,3 +216,27 @@ def test_mixed_densities_draw_each_clutter_size_from_the_episode_seed(tmp_path):
     )  # fmt: skip
     assert result.exit_code == 1 and "--objects-max" in result.output
     assert "Traceback" not in result.output and not (tmp_path / "run").exists()
+
+
+def test_packed_fraction_draws_packed_grids_from_the_episode_seed(tmp_path):
+    packed = smoke().with_overrides(train={"packed_fraction": 0.3})
+    options = [episode_options(packed, seed) for seed in range(400)]
+    share = sum(o == {"density": "packed"} for o in options) / len(options)
+    assert 0.2 < share < 0.4
+    assert options == [episode_options(packed, seed) for seed in range(400)]
+    assert all(episode_options(smoke(), seed) == {"objects": smoke().train.objects}
+               for seed in range(50))  # fmt: skip
+    run = tmp_path / "run"
+    result = runner.invoke(
+        app,
+        ["train", "--preset", "smoke", "--packed-fraction", "1", "--episodes", "1",
+         "--run-dir", str(run), "--quiet"],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert json.loads((run / "config.json").read_text())["train"]["packed_fraction"] == 1.0
+    (row,) = read_csv(run / "episodes.csv")
+    assert int(row["objects"]) >= 4
+    bad = runner.invoke(app, ["train", "--preset", "smoke", "--packed-fraction", "1.5",
+                              "--run-dir", str(tmp_path / "bad")])  # fmt: skip
+    assert bad.exit_code == 1 and "--packed-fraction: expected 0 to 1" in bad.output
+    assert not (tmp_path / "bad").exists()

@@ -85,6 +85,8 @@ class GraspSlideEnv(gym.Env):
             return list(options["specs"])
         if "scenario" in options:
             return list(scenarios.load_scenario(Path(options["scenario"]), ws).objects)
+        if options.get("density") == scenarios.PACKED:
+            return scenarios.packed_layout(rng, ws)
         if options.get("density") == "complicated":
             files = scenarios.complicated_scenarios()
             if not files:
@@ -106,7 +108,8 @@ class GraspSlideEnv(gym.Env):
             seed: scene seed; the same seed gives the same scene. None draws one from the
                 environment's own stream.
             options: at most one of {"scenario": path}, {"objects": N}, {"density": name}
-                ("min", "medium", "max", "complicated"), {"specs": [ObjectSpec, ...]};
+                ("min", "medium", "max", "complicated", "packed": see
+                scenarios.packed_layout), {"specs": [ObjectSpec, ...]};
                 default a random clutter of config.train.objects.
 
         Returns:
