@@ -27,7 +27,7 @@ import numpy as np
 from gymnasium import spaces
 
 from gsctl.actions import GRASP, Action, Outcome, pixel_to_xy, reward
-from gsctl.config import Config, rotation_yaw_rad
+from gsctl.config import PACKED, Config, rotation_yaw_rad
 from gsctl.sim.cell import Cell
 from gsctl.sim.primitives import grasp, slide
 from gsctl.sim.shapes import ObjectSpec
@@ -85,7 +85,7 @@ class GraspSlideEnv(gym.Env):
             return list(options["specs"])
         if "scenario" in options:
             return list(scenarios.load_scenario(Path(options["scenario"]), ws).objects)
-        if options.get("density") == scenarios.PACKED:
+        if options.get("density") == PACKED:
             return scenarios.packed_layout(rng, ws)
         if options.get("density") == "complicated":
             files = scenarios.complicated_scenarios()
