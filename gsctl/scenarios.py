@@ -365,7 +365,11 @@ def check_scenario(path: str | Path, ws: WorkspaceConfig, sim: SimConfig) -> Sce
     return scenario
 
 
-def _clutter_color(hue: float, rng: np.random.Generator) -> tuple[float, float, float]:
+def _clutter_color(
+    first_hue: float, k: int, rng: np.random.Generator
+) -> tuple[float, float, float]:
+    """Colour of the k-th object of a scene: hues a golden-ratio step apart from the first."""
+    hue = (first_hue + k * GOLDEN_RATIO_CONJUGATE) % 1.0
     saturation = rng.uniform(*CLUTTER_SATURATION)
     value = rng.uniform(*CLUTTER_VALUE)
     r, g, b = colorsys.hsv_to_rgb(hue, saturation, value)
@@ -409,7 +413,7 @@ def random_clutter(
         radius = math.hypot(*info.footprint) / 2.0
         limit = max(0.0, min(region, ws.half - radius))
         candidates = rng.uniform(-limit, limit, size=(DROP_CANDIDATES, 2))
-        color = _clutter_color((first_hue + k * GOLDEN_RATIO_CONJUGATE) % 1.0, rng)
+        color = _clutter_color(first_hue, k, rng)
         best: tuple[float, float, float, np.ndarray] | None = None
         for cx, cy in candidates:
             corners = footprint_corners(shape, float(cx), float(cy), yaw)
@@ -493,7 +497,7 @@ def packed_layout(rng: np.random.Generator, ws: WorkspaceConfig) -> list[ObjectS
     shape, centres, yaw = grid
     specs = []
     for k, (x, y) in enumerate(centres):
-        color = _clutter_color((first_hue + k * GOLDEN_RATIO_CONJUGATE) % 1.0, rng)
+        color = _clutter_color(first_hue, k, rng)
         specs.append(ObjectSpec(shape=shape, position=(x, y, 0.0), yaw=yaw, color=color))
     radius = math.hypot(*SHAPES[shape].footprint) / 2.0
     circles = [(x, y, radius) for x, y in centres]
@@ -501,7 +505,7 @@ def packed_layout(rng: np.random.Generator, ws: WorkspaceConfig) -> list[ObjectS
         free = SHAPE_NAMES[int(rng.integers(len(SHAPE_NAMES)))]
         free_radius = math.hypot(*SHAPES[free].footprint) / 2.0
         free_yaw = float(rng.uniform(0.0, 360.0))
-        color = _clutter_color((first_hue + (len(centres) + k) * GOLDEN_RATIO_CONJUGATE) % 1.0, rng)
+        color = _clutter_color(first_hue, len(centres) + k, rng)
         for _ in range(PACKED_TRIES):
             x, y = (float(v) for v in rng.uniform(-ws.half, ws.half, size=2))
             apart = all(
