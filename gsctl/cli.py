@@ -116,6 +116,16 @@ SlideMarginOption = Annotated[
 ]
 """The evaluation commands' `eval.slide_margin`."""
 
+SlideAfterOption = Annotated[
+    int | None,
+    typer.Option(
+        min=0,
+        help="A learned policy takes its best slide after this many grasps in a row that "
+        "lifted nothing (default: the checkpoint's; 0: never).",
+    ),
+]
+"""The evaluation commands' `eval.slide_after_failed_grasps`."""
+
 
 def checked_backbone(name: str) -> str:
     """`name` if it is a known trunk, else ConfigError naming --backbone."""
@@ -363,6 +373,7 @@ def _policy_spec(
     learn: bool,
     guard: bool = True,
     slide_margin: float | None = None,
+    slide_after: int | None = None,
 ) -> Any:
     from gsctl.evaluation import PolicySpec, load_learned
     from gsctl.results import CheckpointError
@@ -390,6 +401,8 @@ def _policy_spec(
     config = config.with_overrides(eval={"guard": guard})
     if slide_margin is not None:
         config = config.with_overrides(eval={"slide_margin": slide_margin})
+    if slide_after is not None:
+        config = config.with_overrides(eval={"slide_after_failed_grasps": slide_after})
     return PolicySpec(
         kind=policy.value,
         config=config,
@@ -535,6 +548,7 @@ def eval_command(
     learn: Annotated[bool, typer.Option("--learn", help="Test-time learning.")] = False,
     guard: GuardOption = True,
     slide_margin: SlideMarginOption = None,
+    slide_after_failed_grasps: SlideAfterOption = None,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
     gui: Annotated[bool, typer.Option("--gui", help="Open PyBullet's window.")] = False,
 ) -> None:
@@ -552,7 +566,15 @@ def eval_command(
         if heatmaps is not None and policy is not PolicyName.learned:
             raise EvaluationError("--heatmaps: Q maps exist only for --policy learned")
         spec = _policy_spec(
-            policy, checkpoint, preset_name, device, gui, learn, guard, slide_margin
+            policy,
+            checkpoint,
+            preset_name,
+            device,
+            gui,
+            learn,
+            guard,
+            slide_margin,
+            slide_after_failed_grasps,
         )
         complicated = complicated_scenarios() if "complicated" in densities else []
         for path in complicated:
@@ -588,6 +610,7 @@ def test_clutter(
     ] = False,
     guard: GuardOption = True,
     slide_margin: SlideMarginOption = None,
+    slide_after_failed_grasps: SlideAfterOption = None,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
 ) -> None:
     """The paper's Table 1: min, medium, max clutter and the complicated scenarios."""
@@ -596,7 +619,15 @@ def test_clutter(
 
     with user_errors():
         spec = _policy_spec(
-            policy, checkpoint, preset_name, device, False, learn, guard, slide_margin
+            policy,
+            checkpoint,
+            preset_name,
+            device,
+            False,
+            learn,
+            guard,
+            slide_margin,
+            slide_after_failed_grasps,
         )
         complicated = complicated_scenarios()
         for path in complicated:
@@ -646,6 +677,14 @@ def compare(
             "by more than this (0: the plain argmax).",
         ),
     ] = 0.0,
+    slide_after_failed_grasps: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help="Learned variants take their best slide after this many grasps in a row "
+            "that lifted nothing (0: never).",
+        ),
+    ] = 0,
 ) -> None:
     """Train and evaluate variants side by side (G&S, baseline, ResNet, ablations)."""
     from gsctl.compare import run_compare
@@ -655,7 +694,11 @@ def compare(
         table = run_compare(
             variants,
             preset(preset_name.value).with_overrides(
-                eval={"guard": guard, "slide_margin": slide_margin}
+                eval={
+                    "guard": guard,
+                    "slide_margin": slide_margin,
+                    "slide_after_failed_grasps": slide_after_failed_grasps,
+                }
             ),
             episodes=episodes,
             eval_episodes=eval_episodes,
@@ -787,12 +830,20 @@ def ship(
             min=0.0, help="Slide margin the shipped policy is evaluated with (default: the run's)."
         ),
     ] = None,
+    slide_after_failed_grasps: Annotated[
+        int | None,
+        typer.Option(
+            min=0,
+            help="Failed grasps in a row after which the shipped policy slides "
+            "(default: the run's; 0: never).",
+        ),
+    ] = None,
 ) -> None:
     """Write a run's weights as a deployable checkpoint with its training card."""
     from gsctl.training import ship_checkpoint
 
     with user_errors():
-        card = ship_checkpoint(run, out, results, full, slide_margin)
+        card = ship_checkpoint(run, out, results, full, slide_margin, slide_after_failed_grasps)
         console.print(f"wrote {out} and {card}")
 
 

@@ -616,6 +616,9 @@ def run_compare(
         "eval_episodes": eval_episodes if evaluate_variants else 0,
         "guard": config.eval.guard if evaluate_variants else None,
         "slide_margin": config.eval.slide_margin if evaluate_variants else None,
+        "slide_after_failed_grasps": (
+            config.eval.slide_after_failed_grasps if evaluate_variants else None
+        ),
         "categories": chosen if evaluate_variants else [],
         "pretrained": pretrained,
         "runs": {item.variant: str(item.run_dir) for item in learned},
@@ -648,6 +651,7 @@ def run_compare(
                 "guard": config.eval.guard,
                 "guard_radius_m": config.eval.guard_radius_m,
                 "slide_margin": config.eval.slide_margin,
+                "slide_after_failed_grasps": config.eval.slide_after_failed_grasps,
             }
             spec = PolicySpec(
                 kind="learned",

@@ -338,6 +338,9 @@ class EvalConfig:
     slide_margin: float = 0.0
     """A greedy learned policy slides only when the best slide's Q value beats the best
     grasp's by more than this (Q units); 0 is the plain argmax of Eq. 3."""
+    slide_after_failed_grasps: int = 0
+    """After this many grasps in a row that lifted nothing, a greedy learned policy takes
+    its best slide, whatever the grasp values; 0 never forces a slide (Eq. 3)."""
 
 
 @dataclass(frozen=True)

@@ -244,23 +244,46 @@ class PolicySpec:
 
 class GreedyQPolicy(GuardedPolicy):
     """Acts at the argmax of a Q-network's 3 x R maps (Eq. 3, with `slide_margin`, see
-    gsctl.agents.policy.greedy_with_margin), skipping what `guard` rules out; keeps the
-    last maps (unmasked) for pictures."""
+    gsctl.agents.policy.greedy_with_margin), skipping what `guard` rules out; after
+    `slide_after_failed_grasps` grasps in a row that lifted nothing (0: never) it takes
+    its best slide instead; keeps the last maps (unmasked) for pictures."""
 
-    def __init__(self, qnet: Any, guard: Any = None, slide_margin: float = 0.0) -> None:
+    def __init__(
+        self,
+        qnet: Any,
+        guard: Any = None,
+        slide_margin: float = 0.0,
+        slide_after_failed_grasps: int = 0,
+    ) -> None:
         self.qnet = qnet
         self.guard = guard
         self.slide_margin = slide_margin
+        self.slide_after_failed_grasps = slide_after_failed_grasps
+        self.failed_grasps = 0
         self.last_q: np.ndarray | None = None
+
+    def start_episode(self) -> None:
+        """A new scene: the guard forgets and the failed-grasp count restarts."""
+        super().start_episode()
+        self.failed_grasps = 0
+
+    def record_outcome(self, action: Any, changed: bool, grasped: bool = False) -> None:
+        """Tell the guard; count grasps in a row that lifted nothing."""
+        from gsctl.actions import GRASP
+
+        super().record_outcome(action, changed, grasped)
+        self.failed_grasps = self.failed_grasps + 1 if action.kind == GRASP and not grasped else 0
 
     def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator) -> Any:
         """Greedy decision for one observation."""
-        from gsctl.agents.policy import Decision, greedy_with_margin
+        from gsctl.agents.policy import Decision, best_slide, greedy_with_margin
 
         q = self.qnet.q_maps(obs["color"], obs["height"])
         self.last_q = q
         allowed = q if self.guard is None else self.guard.mask(q)
-        action, value = greedy_with_margin(allowed, self.slide_margin)
+        limit = self.slide_after_failed_grasps
+        slide = best_slide(allowed) if 0 < limit <= self.failed_grasps else None
+        action, value = slide or greedy_with_margin(allowed, self.slide_margin)
         return Decision(action, value, False)
 
 
@@ -365,7 +388,12 @@ def build_policy(spec: PolicySpec) -> Any:
         config = config.with_overrides(eval=asdict(spec.config.eval))
         if spec.learn:
             return TestTimeLearner(config, qnet, spec.device)
-        return GreedyQPolicy(qnet, guard_for(config), config.eval.slide_margin)
+        return GreedyQPolicy(
+            qnet,
+            guard_for(config),
+            config.eval.slide_margin,
+            config.eval.slide_after_failed_grasps,
+        )
     raise EvaluationError(f"--policy: unknown policy {spec.kind!r}; expected one of {POLICIES}")
 
 
@@ -409,7 +437,9 @@ def run_episode(
             )
         )
         if hasattr(policy, "record_outcome"):
-            policy.record_outcome(decision.action, bool(info["changed"]))
+            policy.record_outcome(
+                decision.action, bool(info["changed"]), grasped=bool(info["grasped"])
+            )
         if hasattr(policy, "observe"):
             policy.observe(obs, decision, float(reward), next_obs, bool(terminated))
         if hook is not None:

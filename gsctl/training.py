@@ -21,7 +21,7 @@ import json
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from gsctl.actions import Outcome, succeeded
-from gsctl.config import PACKED, Config, ConfigError
+from gsctl.config import PACKED, Config, ConfigError, EvalConfig
 from gsctl.evaluation import checkpoint_config, episode_metrics, episode_seed
 from gsctl.results import (
     CHECKPOINT_FORMAT,
@@ -488,6 +488,7 @@ def ship_checkpoint(
     results: Path | None = None,
     full: bool = False,
     slide_margin: float | None = None,
+    slide_after_failed_grasps: int | None = None,
 ) -> Path:
     """Write a deployable checkpoint of a run and its training card (`out` with .json).
 
@@ -503,8 +504,10 @@ def ship_checkpoint(
             figures go into the card.
         full: keep the learner state (optimizer, counters, random streams).
         slide_margin: the `eval.slide_margin` the shipped policy is evaluated with
-            (None keeps the run's). An evaluation folder measured with another margin
-            is refused.
+            (None keeps the run's).
+        slide_after_failed_grasps: the `eval.slide_after_failed_grasps` it is evaluated
+            with (None keeps the run's).
+        An evaluation folder measured with other values of these two is refused.
 
     Returns:
         The card's path.
@@ -529,20 +532,28 @@ def ship_checkpoint(
     # config.json is what a resume trains with (it may record fields the checkpoint predates).
     config_path = run_dir / "config.json"
     config = json.loads(config_path.read_text()) if config_path.is_file() else data["config"]
-    if slide_margin is not None:
+    settings = {
+        "slide_margin": slide_margin,
+        "slide_after_failed_grasps": slide_after_failed_grasps,
+    }
+    chosen = {name: value for name, value in settings.items() if value is not None}
+    if chosen:
 
-        def with_margin(cfg: dict[str, Any]) -> dict[str, Any]:
-            return {**cfg, "eval": {**cfg["eval"], "slide_margin": slide_margin}}
+        def with_settings(cfg: dict[str, Any]) -> dict[str, Any]:
+            return {**cfg, "eval": {**cfg["eval"], **chosen}}
 
-        data["config"], config = with_margin(data["config"]), with_margin(config)
-    shipped_margin = float(data["config"]["eval"].get("slide_margin", 0.0))
+        data["config"], config = with_settings(data["config"]), with_settings(config)
     if evaluation is not None and "eval" in evaluation:
-        measured = float(evaluation["eval"].get("slide_margin", 0.0))
-        if measured != shipped_margin:
-            raise TrainingError(
-                f"--results: {results} was measured with slide margin {measured}, "
-                f"the shipped policy uses {shipped_margin} (see --slide-margin)"
-            )
+        defaults = asdict(EvalConfig())
+        for name in settings:
+            shipped_value = data["config"]["eval"].get(name, defaults[name])
+            measured = evaluation["eval"].get(name, defaults[name])
+            if measured != shipped_value:
+                option = "--" + name.replace("_", "-")
+                raise TrainingError(
+                    f"--results: {results} was measured with {name} {measured}, "
+                    f"the shipped policy uses {shipped_value} (see {option})"
+                )
     if full:
         shipped = data
     else:

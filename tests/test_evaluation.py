@@ -14,6 +14,7 @@ from gsctl.evaluation import (
     EPISODE_COLUMNS,
     SUMMARY_COLUMNS,
     PolicySpec,
+    build_policy,
     evaluate,
     plan_jobs,
 )
@@ -155,6 +156,30 @@ def test_a_large_slide_margin_keeps_a_learned_policy_to_grasps(tmp_path):
     assert recorded["slide_margin"] == 1e6 and recorded["guard"] is True
     refused = runner.invoke(app, ["eval", "--checkpoint", str(ckpt), "--slide-margin", "-1"])
     assert refused.exit_code != 0 and "--slide-margin" in refused.output
+
+
+def test_the_failed_grasp_limit_reaches_the_policy_and_run_json(tmp_path):
+    config = smoke()
+    ckpt = _checkpoint(tmp_path, config)
+    scene = _scenario(tmp_path, "one", [("cube", 0.0, 0.0)])
+    out = tmp_path / "out"
+    result = runner.invoke(
+        app,
+        ["eval", "--checkpoint", str(ckpt), "--scenario", str(scene), "--episodes", "1",
+         "--slide-after-failed-grasps", "2", "--out", str(out)],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert json.loads((out / "run.json").read_text())["eval"]["slide_after_failed_grasps"] == 2
+    spec = PolicySpec(
+        kind="learned",
+        config=config.with_overrides(eval={"slide_after_failed_grasps": 2}),
+        checkpoint=str(ckpt),
+    )
+    assert build_policy(spec).slide_after_failed_grasps == 2
+    refused = runner.invoke(
+        app, ["eval", "--checkpoint", str(ckpt), "--slide-after-failed-grasps", "-1"]
+    )
+    assert refused.exit_code != 0 and "--slide-after-failed-grasps" in refused.output
 
 
 def test_packed_density_runs_random_packed_grids(tmp_path):

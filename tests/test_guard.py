@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from gsctl.actions import GRASP, LEFT_SLIDE, Action
+from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action
 from gsctl.agents.heuristic import HeuristicPolicy
-from gsctl.agents.policy import NullActionGuard, greedy_action, guard_for
+from gsctl.agents.policy import NullActionGuard, best_slide, greedy_action, guard_for
 from gsctl.config import lite, smoke
 from gsctl.evaluation import GreedyQPolicy, plan_jobs, run_episode
 from gsctl.sim.env import GraspSlideEnv
@@ -97,7 +97,51 @@ class FixedMaps:
         return self.q
 
 
-def _episode_actions(tmp_path, guard: bool) -> list[Action]:
+class StaticMaps:
+    """A stand-in Q-network that returns the same maps for every observation."""
+
+    def __init__(self, q: np.ndarray) -> None:
+        self.q = q
+
+    def q_maps(self, color: np.ndarray, height: np.ndarray) -> np.ndarray:
+        return self.q
+
+
+def test_best_slide_is_the_higher_of_the_two_slide_maxima() -> None:
+    q = peaked_maps()
+    q[RIGHT_SLIDE, 6, 3, 4] = 2.0
+    assert best_slide(q) == (Action(RIGHT_SLIDE, 6, 3, 4), 2.0)
+    q[LEFT_SLIDE] = q[RIGHT_SLIDE] = -np.inf
+    assert best_slide(q) is None
+
+
+def test_a_greedy_policy_slides_after_its_limit_of_failed_grasps() -> None:
+    obs = {"color": np.zeros((SIDE, SIDE, 3), np.uint8), "height": np.zeros((SIDE, SIDE))}
+    rng = np.random.default_rng(0)
+    q = peaked_maps()
+    grasp, slide = Action(GRASP, 1, 10, 10), best_slide(q)[0]
+    policy = GreedyQPolicy(StaticMaps(q), slide_after_failed_grasps=2)
+    chosen = []
+    for grasped in (False, False, None, True, False, False):
+        action = policy.act(obs, rng).action
+        chosen.append(action)
+        policy.record_outcome(action, changed=True, grasped=bool(grasped))
+    # Two misses, a slide; a success and one miss do not reach the limit, two more do.
+    assert chosen == [grasp, grasp, slide, grasp, grasp, grasp]
+    assert policy.act(obs, rng).action == slide
+    policy.start_episode()
+    assert policy.act(obs, rng).action == grasp
+    never = GreedyQPolicy(StaticMaps(q))
+    for _ in range(5):
+        never.record_outcome(grasp, changed=True, grasped=False)
+    assert never.act(obs, rng).action == grasp
+
+
+GRASP_BONUS = 1e3
+"""Raises every grasp above every slide, so that a plain greedy policy never slides."""
+
+
+def _episode_actions(tmp_path, guard: bool, slide_after: int = 0) -> list[Action]:
     config = smoke().with_overrides(eval={"guard": guard})
     scene = tmp_path / "cube.toml"
     scene.write_text('name = "cube"\n[[objects]]\nshape = "cube"\nposition = [0.05, 0.05]\n')
@@ -109,8 +153,9 @@ def _episode_actions(tmp_path, guard: bool) -> list[Action]:
             assert not info["changed"]
             actions.append(decision.action)
 
-    policy = GreedyQPolicy(FixedMaps(config.model.rotations, config.workspace.pixels))
-    policy.guard = guard_for(config)
+    maps = FixedMaps(config.model.rotations, config.workspace.pixels)
+    maps.q[GRASP] += GRASP_BONUS
+    policy = GreedyQPolicy(maps, guard_for(config), slide_after_failed_grasps=slide_after)
     with GraspSlideEnv(config, seed=0) as env:
         run_episode(env, policy, job, "learned", hook)
     return actions
@@ -121,3 +166,11 @@ def test_in_simulation_a_guarded_policy_stops_repeating_a_grasp_at_empty_belt(tm
     assert len(unguarded) > 1 and len(set(unguarded)) == 1
     guarded = _episode_actions(tmp_path, guard=True)
     assert len(guarded) == len(unguarded) and len(set(guarded)) == len(guarded)
+
+
+def test_in_simulation_grasps_that_lift_nothing_lead_to_a_slide(tmp_path):
+    actions = _episode_actions(tmp_path, guard=True, slide_after=2)
+    kinds = [action.kind for action in actions]
+    assert len(kinds) > 3 and kinds[:3] == [GRASP, GRASP, LEFT_SLIDE]
+    assert kinds[3] == GRASP
+    assert set(action.kind for action in _episode_actions(tmp_path, guard=True)) == {GRASP}

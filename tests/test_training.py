@@ -100,12 +100,26 @@ def test_smoke_train_writes_every_file(tmp_path):
         ["ship", str(run), "--out", str(refused), "--results", str(tmp_path / "eval"),
          "--slide-margin", "0.2"],
     )  # fmt: skip
-    assert result.exit_code == 1 and "slide margin" in result.output
+    assert result.exit_code == 1 and "slide_margin" in result.output
     assert not refused.exists()
-    result = runner.invoke(app, ["ship", str(run), "--out", str(refused), "--slide-margin", "0.2"])
+    (tmp_path / "eval" / "run.json").write_text(
+        json.dumps({"eval": {"slide_margin": 0.2, "slide_after_failed_grasps": 3}})
+    )
+    result = runner.invoke(
+        app,
+        ["ship", str(run), "--out", str(refused), "--results", str(tmp_path / "eval"),
+         "--slide-margin", "0.2"],
+    )  # fmt: skip
+    assert result.exit_code == 1 and "--slide-after-failed-grasps" in result.output
+    assert not refused.exists()
+    result = runner.invoke(
+        app,
+        ["ship", str(run), "--out", str(refused), "--results", str(tmp_path / "eval"),
+         "--slide-margin", "0.2", "--slide-after-failed-grasps", "3"],
+    )  # fmt: skip
     assert result.exit_code == 0, result.output
     config, _ = load_learned(str(refused))
-    assert config.eval.slide_margin == 0.2
+    assert config.eval.slide_margin == 0.2 and config.eval.slide_after_failed_grasps == 3
     assert json.loads(refused.with_suffix(".json").read_text())["config"]["eval"] == asdict(
         config.eval
     )

@@ -122,13 +122,18 @@ def greedy_with_margin(q: np.ndarray, slide_margin: float) -> tuple[Action, floa
     if not np.isfinite(q[GRASP]).any():
         return greedy_action(q)
     grasp, grasp_value = best_in_kind(q, GRASP)
-    slides = [best_in_kind(q, k) for k in (LEFT_SLIDE, RIGHT_SLIDE) if np.isfinite(q[k]).any()]
-    if not slides:
-        return grasp, grasp_value
-    slide, slide_value = max(slides, key=lambda best: best[1])  # first (left) on ties
-    if slide_value > grasp_value + slide_margin:
-        return slide, slide_value
+    slide = best_slide(q)
+    if slide is not None and slide[1] > grasp_value + slide_margin:
+        return slide
     return grasp, grasp_value
+
+
+def best_slide(q: np.ndarray) -> tuple[Action, float] | None:
+    """The best left or right slide of (3, R, H, W) Q maps and its value (left on ties);
+    None when no slide value is finite."""
+    _check_maps(q)
+    slides = [best_in_kind(q, k) for k in (LEFT_SLIDE, RIGHT_SLIDE) if np.isfinite(q[k]).any()]
+    return max(slides, key=lambda best: best[1]) if slides else None
 
 
 def epsilon_greedy(q: np.ndarray, epsilon: float, rng: np.random.Generator) -> Decision:
@@ -236,8 +241,9 @@ class GuardedPolicy:
         if self.guard is not None:
             self.guard.reset()
 
-    def record_outcome(self, action: Action, changed: bool) -> None:
-        """Tell the guard what the executed action did."""
+    def record_outcome(self, action: Action, changed: bool, grasped: bool = False) -> None:
+        """Tell the guard what the executed action did (`grasped`: a grasp lifted an
+        object; policies that count failed grasps use it)."""
         if self.guard is not None:
             self.guard.record(action, changed)
 
