@@ -112,8 +112,13 @@ class SimConfig:
     """Tool-point speed of straight-line moves (descend, lift, slide), m/s."""
     max_push_force: float = 60.0
     """A slide stops early when the contact force exceeds this, newtons."""
-    planning_time: float = 1.0
-    """Time limit of one OMPL RRT-Connect query, seconds."""
+    planning_checks: int = 4000
+    """Budget of one OMPL RRT-Connect search, collision checks: a search that has not joined
+    start and goal after this many gives up. A count, not a time, so that a query ends the
+    same way on a busy machine as on an idle one (4000 take about 1 s on a 2-core Xeon)."""
+    planning_time: float = 10.0
+    """Wall-clock cap of one search, seconds: a safety net for machines far slower than that;
+    `planning_checks` ends a search first."""
     planner: str = "ompl"
     """Motion planner: 'ompl' (RRT-Connect) or 'straight' (joint-space line, for tests)."""
     change_area_m2: float = 3.0e-4

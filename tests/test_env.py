@@ -278,6 +278,26 @@ def test_remove_lost_counts_basket_and_floor():
         cell.close()
 
 
+def test_an_object_lying_across_the_rail_into_the_shoulders_sweep_is_lost():
+    cfg = smoke()
+    cell = Cell(cfg.sim, cfg.workspace, 0)
+    try:
+        edge = -cfg.workspace.half
+        near, across = cell.load(
+            [ObjectSpec("cube", (edge + 0.03, 0.1, 0.0)), ObjectSpec("cuboid", (0.0, -0.05, 0.0))]
+        )
+        # The cuboid's centre just inside the workspace, its far end over the rail toward
+        # the robot, resting on the rail's top.
+        centre = cell.to_world(edge + 0.015, 0.0, cfg.sim.rail_height + 0.03)
+        p.resetBasePositionAndOrientation(across, centre, (0, 0, 0, 1), physicsClientId=cell.client)
+        assert cell.in_workspace(across) and cell.in_shoulder_sweep(across)
+        assert cell.in_workspace(near) and not cell.in_shoulder_sweep(near)
+        assert cell.remove_lost() == 1 and cell.lost_total == 1
+        assert cell.objects() == [near]
+    finally:
+        cell.close()
+
+
 def test_belt_feed_carries_objects_in_and_beam_sees_them():
     cfg = smoke().with_overrides(sim={"feed": "belt"})
     cell = Cell(cfg.sim, cfg.workspace, 0)

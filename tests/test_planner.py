@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pybullet as p
 import pybullet_data
@@ -16,6 +18,8 @@ from gsctl.sim.planner import (
 )
 
 MARGIN = 0.01
+SLOW_CHECK_S = 2e-4
+"""Delay added to each collision check to stand in for a busy machine, seconds."""
 RESOLUTION = 0.05
 # The wall stands in front of the arm; these two configurations reach around its two sides.
 START = np.array([1.2, 0.9, 0.0, -0.6, 0.0, 0.6, 0.0])
@@ -103,6 +107,30 @@ def test_ompl_is_deterministic_for_a_seed(world):
     assert paths[0] is not None and paths[1] is not None
     assert len(paths[0]) == len(paths[1])
     np.testing.assert_array_equal(np.array(paths[0]), np.array(paths[1]))
+
+
+def test_a_search_ends_at_its_check_budget_however_slow_the_checks(world):
+    _, _, _, checker, lower, upper = world
+
+    def slow(q: np.ndarray) -> bool:
+        time.sleep(SLOW_CHECK_S)
+        return checker.is_valid(q)
+
+    def search(is_valid, max_checks):
+        planner = OMPLPlanner(lower, upper, is_valid, seed=5, resolution=RESOLUTION)
+        return planner.plan(START, GOAL, time_limit=60.0, max_checks=max_checks), planner
+
+    path, planner = search(checker.is_valid, None)
+    needed = planner.last_checks
+    assert path is not None and needed > 0
+    # A third of the checks the search needed: it gives up, on a fast and on a slow machine.
+    for is_valid in (checker.is_valid, slow):
+        cut, planner = search(is_valid, needed // 3)
+        assert cut is None and needed // 3 <= planner.last_checks < needed
+    # Enough checks: the same path as without a budget, slow checks or not.
+    for is_valid in (checker.is_valid, slow):
+        again, _ = search(is_valid, 10 * needed)
+        np.testing.assert_array_equal(np.array(again), np.array(path))
 
 
 def test_ompl_refuses_invalid_goal(world):

@@ -169,6 +169,7 @@ class Cell:
         self.robot = Robot(c, self.sim, self.ws)
         self.robot.reset_q(self.robot.home_q)
         self.self_pairs = self._robot_self_pairs()
+        self._sweep_shape, self._sweep_centre = self._shoulder_sweep()
         self.ready_q = self.elbow_up_q(self.to_world(0.0, 0.0, self.sim.approach_height), 0.0)
         self.basket_q = self.elbow_up_q(self.release_point(), 0.0)
         self.sensor = HeightmapSensor(c, self.ws, self.sim)
@@ -363,6 +364,38 @@ class Cell:
         low, high = p.getAABB(body, physicsClientId=self.client)
         return (np.asarray(low) + np.asarray(high)) / 2.0
 
+    def _shoulder_sweep(self) -> tuple[int, tuple[float, float, float]]:
+        """The vertical cylinder the shoulder link sweeps as the base turns: a collision
+        shape (not a body) and its world centre. Built with the arm at home, where the link
+        lies along the world axes, so its bounding box is tight."""
+        c, robot = self.client, self.robot
+        low, high = p.getAABB(robot.body, robot.shoulder_link, physicsClientId=c)
+        axis = p.getLinkState(robot.body, robot.shoulder_link, physicsClientId=c)[4]
+        radius = max(
+            math.hypot(x - axis[0], y - axis[1])
+            for x in (low[0], high[0])
+            for y in (low[1], high[1])
+        )
+        shape = p.createCollisionShape(
+            p.GEOM_CYLINDER, radius=radius, height=high[2] - low[2], physicsClientId=c
+        )
+        return shape, (axis[0], axis[1], (low[2] + high[2]) / 2.0)
+
+    def in_shoulder_sweep(self, body: int) -> bool:
+        """Whether the body reaches within `sim.collision_margin` of the cylinder the shoulder
+        sweeps: an object there (one lying across the rail, say) blocks the base's turn to the
+        basket and back for as long as it stays, whatever the arm does elsewhere."""
+        return bool(
+            p.getClosestPoints(
+                bodyA=-1,
+                bodyB=body,
+                distance=self.sim.collision_margin,
+                collisionShapeA=self._sweep_shape,
+                collisionShapePositionA=self._sweep_centre,
+                physicsClientId=self.client,
+            )
+        )
+
     def in_basket(self, body: int) -> bool:
         """Whether the body's centre lies inside the basket, below its rim."""
         centre = self.object_center(body)
@@ -483,7 +516,9 @@ class Cell:
 
         Outside means the object's bounding-box centre lies beyond the workspace square (pushed
         off it, fallen off the belt, on the floor, on the basket's rim) or more than LOST_BELOW
-        below the belt surface: the sensors could not show it to the agent any more.
+        below the belt surface: the sensors could not show it to the agent any more. An object
+        reaching into the shoulder's sweep (`in_shoulder_sweep`, only possible from beyond the
+        rail) is lost too: no swing between belt and basket would be free while it stays.
 
         Returns:
             How many objects were removed; `placed_total` and `lost_total` count each kind.
@@ -492,7 +527,7 @@ class Cell:
         for body in list(self._objects):
             if self.in_basket(body):
                 self.placed_total += 1
-            elif not self.in_workspace(body):
+            elif not self.in_workspace(body) or self.in_shoulder_sweep(body):
                 self.lost_total += 1
             else:
                 continue

@@ -1,15 +1,16 @@
 """Joint-space motion planning: PyBullet collision checks, OMPL RRT-Connect, straight lines.
 
-The planners share one small interface, `.plan(start, goal, time_limit)`, returning a dense
-list of joint configurations from `start` to `goal` (every one checked valid) or None, so the
-primitives can run with OMPL (the paper's planner, the default) or, in tests, with a planner
-that only follows the joint-space straight line.
+The planners share one small interface, `.plan(start, goal, time_limit, max_checks)`,
+returning a dense list of joint configurations from `start` to `goal` (every one checked
+valid) or None, so the primitives can run with OMPL (the paper's planner, the default) or, in
+tests, with a planner that only follows the joint-space straight line.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 import ompl.base as ob
@@ -158,7 +159,11 @@ class StraightLinePlanner:
         self.resolution = resolution
 
     def plan(
-        self, start: np.ndarray, goal: np.ndarray, time_limit: float = 0.0
+        self,
+        start: np.ndarray,
+        goal: np.ndarray,
+        time_limit: float = 0.0,
+        max_checks: int | None = None,
     ) -> list[np.ndarray] | None:
         """Waypoints start..goal along the straight line, or None if one is invalid.
 
@@ -166,6 +171,7 @@ class StraightLinePlanner:
             start: (J,) radians.
             goal: (J,) radians.
             time_limit: unused; the line is checked in full.
+            max_checks: unused, likewise.
         """
         path = interpolate(start, goal, self.resolution)
         if all(self.is_valid(q) for q in path):
@@ -181,9 +187,11 @@ class OMPLPlanner:
     solution is simplified by greedy shortcutting (`shortcut`) and resampled so consecutive
     waypoints differ by at most `resolution` per joint, and every waypoint is re-checked.
 
-    Each query reseeds OMPL's random generator from `seed` and the query's index, so a
+    Each query reseeds OMPL's random generator from `seed` and the query's index, and a
+    search given `max_checks` ends after that many collision checks, not after a time: a
     planner built with the same seed answers the same sequence of queries with the same paths
-    (as long as each search finishes inside its time limit).
+    however busy the machine is (unless the time limit, then a safety cap, ends a search
+    first).
 
     Args:
         lower: (J,) lower joint bounds, radians.
@@ -191,6 +199,10 @@ class OMPLPlanner:
         is_valid: configuration -> collision-free.
         seed: seed of the per-query random streams.
         resolution: largest joint step between checked and returned waypoints, radians.
+
+    Attributes:
+        last_status: how the last query ended (OMPL's status, or why it was refused).
+        last_checks: collision checks the last RRT-Connect search made.
     """
 
     def __init__(
@@ -211,19 +223,26 @@ class OMPLPlanner:
         self.resolution = resolution
         self.queries = 0
         self.last_status = ""
+        self.last_checks = 0
 
     def _within_bounds(self, q: np.ndarray) -> bool:
         return bool(np.all(q >= self.lower) and np.all(q <= self.upper))
 
     def plan(
-        self, start: np.ndarray, goal: np.ndarray, time_limit: float = 1.0
+        self,
+        start: np.ndarray,
+        goal: np.ndarray,
+        time_limit: float = 1.0,
+        max_checks: int | None = None,
     ) -> list[np.ndarray] | None:
-        """Collision-free waypoints start..goal, or None when none is found in `time_limit` s.
+        """Collision-free waypoints start..goal, or None when the search finds none.
 
         Args:
             start: (J,) radians.
             goal: (J,) radians.
-            time_limit: seconds for the RRT-Connect search.
+            time_limit: seconds the RRT-Connect search may take at most.
+            max_checks: collision checks the search may make (None: no count, the time
+                limit alone ends it).
         """
         start = np.asarray(start, dtype=float)
         goal = np.asarray(goal, dtype=float)
@@ -239,7 +258,7 @@ class OMPLPlanner:
         if all(self.is_valid(q) for q in line):
             self.last_status = "straight line"
             return line
-        vertices = self._search(start, goal, time_limit, query)
+        vertices = self._search(start, goal, time_limit, max_checks, query)
         if vertices is None:
             return None
         path = densify(vertices, self.resolution)
@@ -250,9 +269,21 @@ class OMPLPlanner:
         return path
 
     def _search(
-        self, start: np.ndarray, goal: np.ndarray, time_limit: float, query: int
+        self,
+        start: np.ndarray,
+        goal: np.ndarray,
+        time_limit: float,
+        max_checks: int | None,
+        query: int,
     ) -> list[np.ndarray] | None:
         _reseed(self.seed * SEED_STRIDE + query)
+        checks = 0
+
+        def valid(state: Any) -> bool:
+            nonlocal checks
+            checks += 1
+            return self.is_valid(np.array([state[i] for i in range(dim)]))
+
         dim = start.size
         space = ob.RealVectorStateSpace(dim)
         bounds = ob.RealVectorBounds(dim)
@@ -261,9 +292,7 @@ class OMPLPlanner:
             bounds.setHigh(i, float(self.upper[i]))
         space.setBounds(bounds)
         setup = og.SimpleSetup(space)
-        setup.setStateValidityChecker(
-            lambda state: self.is_valid(np.array([state[i] for i in range(dim)]))
-        )
+        setup.setStateValidityChecker(valid)
         info = setup.getSpaceInformation()
         # OMPL's motion-check step is a fraction of the space's extent; make it one resolution.
         info.setStateValidityCheckingResolution(
@@ -274,7 +303,12 @@ class OMPLPlanner:
         for i in range(dim):
             s[i], g[i] = float(start[i]), float(goal[i])
         setup.setStartAndGoalStates(s, g)
-        status = setup.solve(float(time_limit))
+        end = ob.timedPlannerTerminationCondition(float(time_limit))
+        if max_checks is not None:
+            budget = ob.PlannerTerminationCondition(lambda: checks >= max_checks)
+            end = ob.plannerOrTerminationCondition(end, budget)
+        status = setup.solve(end)
+        self.last_checks = checks
         self.last_status = str(status)
         if not setup.haveExactSolutionPath():
             return None

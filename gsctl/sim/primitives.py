@@ -32,7 +32,7 @@ nothing (at home, and when letting an object go). The contact phases are simulat
 `contact_clearance` of the descent and below, closing on the object, the lift, the carry to
 the basket (so a weak grasp can slip on the way), the push, and the retreat from the scene.
 
-Any failure (no IK solution, no path within `planning_time`, a contact force spike on the
+Any failure (no IK solution, no path within `planning_checks`, a contact force spike on the
 way down, a fault in the simulator) ends the action with a reason in the Outcome and brings
 the arm home; a primitive never raises.
 """
@@ -139,7 +139,9 @@ class _Motion:
         )
         try:
             for candidate in goals:
-                path = planner.plan(start, candidate, self.sim.planning_time)
+                path = planner.plan(
+                    start, candidate, self.sim.planning_time, self.sim.planning_checks
+                )
                 if path is not None:
                     return path
         finally:

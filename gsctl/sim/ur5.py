@@ -560,6 +560,7 @@ class Robot:
         self.arm_joints = [joints[name] for name in ARM_JOINTS]
         self.finger_joints = [joints[name] for name in FINGER_JOINTS]
         self.flange_link = links[FLANGE_LINK]
+        self.shoulder_link = links[ARM_LINKS[0]]
         self.tool_link = links[TOOL_LINK]
         self._gripper_links = {links[GRIPPER_BASE_LINK], *(links[name] for name in FINGER_LINKS)}
         self._collision_links = [
