@@ -377,7 +377,16 @@ class Config:
 
     @staticmethod
     def from_dict(data: dict[str, Any], source: str = "config") -> Config:
-        """Rebuild a Config from `to_dict` output; unknown or mistyped fields raise ConfigError."""
+        """Rebuild a Config from `to_dict` output; unknown or mistyped fields raise ConfigError.
+
+        A config saved before `sim.planning_checks` existed used `sim.planning_time` as the
+        search's time limit; it now is a safety cap only, so such a config gets the current
+        default cap (and the default check budget), not its old limit.
+        """
+        sim = data.get("sim") if isinstance(data, dict) else None
+        if isinstance(sim, dict) and "planning_checks" not in sim:
+            sim = {**sim, "planning_time": SimConfig().planning_time}
+            data = {**data, "sim": sim}
         return _build(Config, data, source)
 
     def with_overrides(self, **sections: dict[str, Any]) -> Config:

@@ -23,7 +23,9 @@ from gsctl.config import (
     Config,
     ConfigError,
     RewardConfig,
+    SimConfig,
     WorkspaceConfig,
+    lite,
     paper,
     preset,
     rotation_yaw_deg,
@@ -45,6 +47,18 @@ def test_config_json_round_trip(name):
     cfg = preset(name)
     again = Config.from_dict(json.loads(cfg.to_json()))
     assert again == cfg
+
+
+def test_a_config_from_before_the_planning_budget_gets_the_new_time_cap():
+    old = json.loads(lite().to_json())
+    del old["sim"]["planning_checks"]
+    old["sim"]["planning_time"] = 1.0  # then the search's time limit
+    loaded = Config.from_dict(old)
+    assert loaded.sim.planning_time == SimConfig().planning_time
+    assert loaded.sim.planning_checks == SimConfig().planning_checks
+    current = json.loads(lite().to_json())
+    current["sim"]["planning_time"] = 3.0
+    assert Config.from_dict(current).sim.planning_time == 3.0
 
 
 def test_unknown_preset_and_field_are_refused_by_name():
