@@ -154,7 +154,9 @@ def test_peak_memory_sees_a_transient_block(method: str) -> None:
 def test_memory_step_runs_in_a_fresh_process() -> None:
     model = smoke().model
     result = run_memory_step(model, 32, torch.device("cpu"))
-    assert result["added_bytes"] > 0 and result["step_s"] > 0
+    # The smoke network's step is small enough for the allocator to serve it from memory it
+    # already holds, so its peak may add nothing; the measurement itself is tested above.
+    assert result["added_bytes"] >= 0 and result["step_s"] > 0
     assert result["padded_px"] == 48  # 32 px heightmap, diagonal 46.3 px, stride 8
     with pytest.raises(BenchError, match=r"memory step \(memory_efficient=.*rotations"):
         run_memory_step(replace(model, rotations=0), 32, torch.device("cpu"))
