@@ -572,9 +572,9 @@ def eval_command(
             device,
             gui,
             learn,
-            guard,
-            slide_margin,
-            slide_after_failed_grasps,
+            guard=guard,
+            slide_margin=slide_margin,
+            slide_after=slide_after_failed_grasps,
         )
         complicated = complicated_scenarios() if "complicated" in densities else []
         for path in complicated:
@@ -625,9 +625,9 @@ def test_clutter(
             device,
             False,
             learn,
-            guard,
-            slide_margin,
-            slide_after_failed_grasps,
+            guard=guard,
+            slide_margin=slide_margin,
+            slide_after=slide_after_failed_grasps,
         )
         complicated = complicated_scenarios()
         for path in complicated:
