@@ -29,7 +29,14 @@ from typing import Any
 
 import numpy as np
 
-from gsctl.agents.policy import GuardedPolicy, guard_for
+from gsctl.actions import GRASP
+from gsctl.agents.policy import (
+    Decision,
+    GuardedPolicy,
+    best_slide,
+    greedy_with_margin,
+    guard_for,
+)
 from gsctl.config import DENSITIES, PACKED, Config, ConfigError
 from gsctl.results import write_csv
 
@@ -269,15 +276,11 @@ class GreedyQPolicy(GuardedPolicy):
 
     def record_outcome(self, action: Any, changed: bool, grasped: bool = False) -> None:
         """Tell the guard; count grasps in a row that lifted nothing."""
-        from gsctl.actions import GRASP
-
         super().record_outcome(action, changed, grasped)
         self.failed_grasps = self.failed_grasps + 1 if action.kind == GRASP and not grasped else 0
 
     def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator) -> Any:
         """Greedy decision for one observation."""
-        from gsctl.agents.policy import Decision, best_slide, greedy_with_margin
-
         q = self.qnet.q_maps(obs["color"], obs["height"])
         self.last_q = q
         allowed = q if self.guard is None else self.guard.mask(q)

@@ -139,16 +139,18 @@ def test_heatmaps_need_a_learned_policy(tmp_path):
     assert result.exit_code == 1 and "--heatmaps" in result.output
 
 
+def _eval_scene(checkpoint, scene, out, *options: str):
+    """`gsctl eval` of a checkpoint on one scenario file, writing to `out`."""
+    args = ["eval", "--checkpoint", str(checkpoint), "--scenario", str(scene), "--out", str(out)]
+    return runner.invoke(app, [*args, *options])
+
+
 def test_a_large_slide_margin_keeps_a_learned_policy_to_grasps(tmp_path):
     config = smoke()
     ckpt = _checkpoint(tmp_path, config)
     scene = _scenario(tmp_path, "pair", [("cube", -0.08, 0.0), ("cylinder", 0.08, 0.05)])
     out = tmp_path / "out"
-    result = runner.invoke(
-        app,
-        ["eval", "--checkpoint", str(ckpt), "--scenario", str(scene), "--episodes", "2",
-         "--slide-margin", "1e6", "--out", str(out)],
-    )  # fmt: skip
+    result = _eval_scene(ckpt, scene, out, "--episodes", "2", "--slide-margin", "1e6")
     assert result.exit_code == 0, result.output
     rows = read_csv(out / "episodes.csv")
     assert all(int(r["slides"]) == 0 and int(r["grasps"]) >= 1 for r in rows)
@@ -163,11 +165,7 @@ def test_the_failed_grasp_limit_reaches_the_policy_and_run_json(tmp_path):
     ckpt = _checkpoint(tmp_path, config)
     scene = _scenario(tmp_path, "one", [("cube", 0.0, 0.0)])
     out = tmp_path / "out"
-    result = runner.invoke(
-        app,
-        ["eval", "--checkpoint", str(ckpt), "--scenario", str(scene), "--episodes", "1",
-         "--slide-after-failed-grasps", "2", "--out", str(out)],
-    )  # fmt: skip
+    result = _eval_scene(ckpt, scene, out, "--episodes", "1", "--slide-after-failed-grasps", "2")
     assert result.exit_code == 0, result.output
     assert json.loads((out / "run.json").read_text())["eval"]["slide_after_failed_grasps"] == 2
     spec = PolicySpec(

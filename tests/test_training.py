@@ -93,30 +93,21 @@ def test_smoke_train_writes_every_file(tmp_path):
     )
     assert not refused.exists() and not refused.with_suffix(".json").exists()
 
-    # A slide margin travels with the shipped policy; results measured without it are refused.
-    (tmp_path / "eval" / "run.json").write_text(json.dumps({"eval": {"slide_margin": 0.0}}))
-    result = runner.invoke(
-        app,
-        ["ship", str(run), "--out", str(refused), "--results", str(tmp_path / "eval"),
-         "--slide-margin", "0.2"],
-    )  # fmt: skip
+    # The evaluation settings travel with the shipped policy; results measured with other
+    # ones are refused.
+    def ship_measured(measured: dict, *options: str):
+        (tmp_path / "eval" / "run.json").write_text(json.dumps({"eval": measured}))
+        args = ["ship", str(run), "--out", str(refused), "--results", str(tmp_path / "eval")]
+        return runner.invoke(app, [*args, *options])
+
+    result = ship_measured({"slide_margin": 0.0}, "--slide-margin", "0.2")
     assert result.exit_code == 1 and "slide_margin" in result.output
     assert not refused.exists()
-    (tmp_path / "eval" / "run.json").write_text(
-        json.dumps({"eval": {"slide_margin": 0.2, "slide_after_failed_grasps": 3}})
-    )
-    result = runner.invoke(
-        app,
-        ["ship", str(run), "--out", str(refused), "--results", str(tmp_path / "eval"),
-         "--slide-margin", "0.2"],
-    )  # fmt: skip
+    measured = {"slide_margin": 0.2, "slide_after_failed_grasps": 3}
+    result = ship_measured(measured, "--slide-margin", "0.2")
     assert result.exit_code == 1 and "--slide-after-failed-grasps" in result.output
     assert not refused.exists()
-    result = runner.invoke(
-        app,
-        ["ship", str(run), "--out", str(refused), "--results", str(tmp_path / "eval"),
-         "--slide-margin", "0.2", "--slide-after-failed-grasps", "3"],
-    )  # fmt: skip
+    result = ship_measured(measured, "--slide-margin", "0.2", "--slide-after-failed-grasps", "3")
     assert result.exit_code == 0, result.output
     config, _ = load_learned(str(refused))
     assert config.eval.slide_margin == 0.2 and config.eval.slide_after_failed_grasps == 3
