@@ -86,15 +86,10 @@ def test_heuristic_takes_its_next_choice_after_a_null_action() -> None:
     assert policy.act(obs, rng).action == plain
 
 
-class FixedMaps:
-    """A stand-in Q-network whose maps peak on empty belt in a corner of the workspace."""
-
-    def __init__(self, rotations: int, pixels: int) -> None:
-        rows, cols = np.mgrid[:pixels, :pixels]
-        self.q = np.broadcast_to(-np.hypot(rows, cols), (3, rotations, pixels, pixels)).copy()
-
-    def q_maps(self, color: np.ndarray, height: np.ndarray) -> np.ndarray:
-        return self.q
+def corner_maps(rotations: int, pixels: int) -> np.ndarray:
+    """(3, R, P, P) maps that peak on empty belt in a corner of the workspace."""
+    rows, cols = np.mgrid[:pixels, :pixels]
+    return np.broadcast_to(-np.hypot(rows, cols), (3, rotations, pixels, pixels)).copy()
 
 
 class StaticMaps:
@@ -153,9 +148,9 @@ def _episode_actions(tmp_path, guard: bool, slide_after: int = 0) -> list[Action
             assert not info["changed"]
             actions.append(decision.action)
 
-    maps = FixedMaps(config.model.rotations, config.workspace.pixels)
-    maps.q[GRASP] += GRASP_BONUS
-    policy = GreedyQPolicy(maps, guard_for(config), slide_after_failed_grasps=slide_after)
+    q = corner_maps(config.model.rotations, config.workspace.pixels)
+    q[GRASP] += GRASP_BONUS
+    policy = GreedyQPolicy(StaticMaps(q), guard_for(config), slide_after_failed_grasps=slide_after)
     with GraspSlideEnv(config, seed=0) as env:
         run_episode(env, policy, job, "learned", hook)
     return actions

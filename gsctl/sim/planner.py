@@ -277,6 +277,7 @@ class OMPLPlanner:
         query: int,
     ) -> list[np.ndarray] | None:
         _reseed(self.seed * SEED_STRIDE + query)
+        dim = start.size
         checks = 0
 
         def valid(state: Any) -> bool:
@@ -284,7 +285,6 @@ class OMPLPlanner:
             checks += 1
             return self.is_valid(np.array([state[i] for i in range(dim)]))
 
-        dim = start.size
         space = ob.RealVectorStateSpace(dim)
         bounds = ob.RealVectorBounds(dim)
         for i in range(dim):
