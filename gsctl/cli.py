@@ -126,6 +126,16 @@ SlideAfterOption = Annotated[
 ]
 """The evaluation commands' `eval.slide_after_failed_grasps`."""
 
+ClearanceOption = Annotated[
+    bool | None,
+    typer.Option(
+        "--grasp-clearance/--no-grasp-clearance",
+        help="A learned policy never grasps where an open finger would land on something "
+        "(default: the checkpoint's).",
+    ),
+]
+"""The evaluation commands' `eval.grasp_clearance`."""
+
 
 def checked_backbone(name: str) -> str:
     """`name` if it is a known trunk, else ConfigError naming --backbone."""
@@ -374,6 +384,7 @@ def _policy_spec(
     guard: bool = True,
     slide_margin: float | None = None,
     slide_after: int | None = None,
+    grasp_clearance: bool | None = None,
 ) -> Any:
     from gsctl.evaluation import PolicySpec, load_learned
     from gsctl.results import CheckpointError
@@ -403,6 +414,8 @@ def _policy_spec(
         config = config.with_overrides(eval={"slide_margin": slide_margin})
     if slide_after is not None:
         config = config.with_overrides(eval={"slide_after_failed_grasps": slide_after})
+    if grasp_clearance is not None:
+        config = config.with_overrides(eval={"grasp_clearance": grasp_clearance})
     return PolicySpec(
         kind=policy.value,
         config=config,
@@ -549,6 +562,7 @@ def eval_command(
     guard: GuardOption = True,
     slide_margin: SlideMarginOption = None,
     slide_after_failed_grasps: SlideAfterOption = None,
+    grasp_clearance: ClearanceOption = None,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
     gui: Annotated[bool, typer.Option("--gui", help="Open PyBullet's window.")] = False,
 ) -> None:
@@ -575,6 +589,7 @@ def eval_command(
             guard=guard,
             slide_margin=slide_margin,
             slide_after=slide_after_failed_grasps,
+            grasp_clearance=grasp_clearance,
         )
         complicated = complicated_scenarios() if "complicated" in densities else []
         for path in complicated:
@@ -611,6 +626,7 @@ def test_clutter(
     guard: GuardOption = True,
     slide_margin: SlideMarginOption = None,
     slide_after_failed_grasps: SlideAfterOption = None,
+    grasp_clearance: ClearanceOption = None,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
 ) -> None:
     """The paper's Table 1: min, medium, max clutter and the complicated scenarios."""
@@ -628,6 +644,7 @@ def test_clutter(
             guard=guard,
             slide_margin=slide_margin,
             slide_after=slide_after_failed_grasps,
+            grasp_clearance=grasp_clearance,
         )
         complicated = complicated_scenarios()
         for path in complicated:
@@ -685,6 +702,13 @@ def compare(
             "that lifted nothing (0: never).",
         ),
     ] = 0,
+    grasp_clearance: Annotated[
+        bool,
+        typer.Option(
+            "--grasp-clearance/--no-grasp-clearance",
+            help="Learned variants never grasp where an open finger would land on something.",
+        ),
+    ] = False,
 ) -> None:
     """Train and evaluate variants side by side (G&S, baseline, ResNet, ablations)."""
     from gsctl.compare import run_compare
@@ -698,6 +722,7 @@ def compare(
                     "guard": guard,
                     "slide_margin": slide_margin,
                     "slide_after_failed_grasps": slide_after_failed_grasps,
+                    "grasp_clearance": grasp_clearance,
                 }
             ),
             episodes=episodes,
@@ -838,12 +863,22 @@ def ship(
             "(default: the run's; 0: never).",
         ),
     ] = None,
+    grasp_clearance: Annotated[
+        bool | None,
+        typer.Option(
+            "--grasp-clearance/--no-grasp-clearance",
+            help="The shipped policy never grasps where an open finger would land on "
+            "something (default: the run's).",
+        ),
+    ] = None,
 ) -> None:
     """Write a run's weights as a deployable checkpoint with its training card."""
     from gsctl.training import ship_checkpoint
 
     with user_errors():
-        card = ship_checkpoint(run, out, results, full, slide_margin, slide_after_failed_grasps)
+        card = ship_checkpoint(
+            run, out, results, full, slide_margin, slide_after_failed_grasps, grasp_clearance
+        )
         console.print(f"wrote {out} and {card}")
 
 

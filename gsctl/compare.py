@@ -619,6 +619,7 @@ def run_compare(
         "slide_after_failed_grasps": (
             config.eval.slide_after_failed_grasps if evaluate_variants else None
         ),
+        "grasp_clearance": config.eval.grasp_clearance if evaluate_variants else None,
         "categories": chosen if evaluate_variants else [],
         "pretrained": pretrained,
         "runs": {item.variant: str(item.run_dir) for item in learned},
@@ -652,6 +653,7 @@ def run_compare(
                 "guard_radius_m": config.eval.guard_radius_m,
                 "slide_margin": config.eval.slide_margin,
                 "slide_after_failed_grasps": config.eval.slide_after_failed_grasps,
+                "grasp_clearance": config.eval.grasp_clearance,
             }
             spec = PolicySpec(
                 kind="learned",

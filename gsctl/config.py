@@ -346,6 +346,9 @@ class EvalConfig:
     slide_after_failed_grasps: int = 0
     """After this many grasps in a row that lifted nothing, a greedy learned policy takes
     its best slide, whatever the grasp values; 0 never forces a slide (Eq. 3)."""
+    grasp_clearance: bool = False
+    """A greedy learned policy never grasps where an open finger would land on something
+    (gsctl.agents.clearance.open_jaw_clearance); off, any grasp may be chosen."""
 
 
 @dataclass(frozen=True)

@@ -24,12 +24,14 @@ import time
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from gsctl.actions import GRASP
+from gsctl.agents.clearance import mask_blocked_grasps, open_jaw_clearance
 from gsctl.agents.policy import (
     Decision,
     GuardedPolicy,
@@ -253,7 +255,9 @@ class GreedyQPolicy(GuardedPolicy):
     """Acts at the argmax of a Q-network's 3 x R maps (Eq. 3, with `slide_margin`, see
     gsctl.agents.policy.greedy_with_margin), skipping what `guard` rules out; after
     `slide_after_failed_grasps` grasps in a row that lifted nothing (0: never) it takes
-    its best slide instead; keeps the last maps (unmasked) for pictures."""
+    its best slide instead. With `clearance` (heightmap -> (R, H, W) bool, such as
+    gsctl.agents.clearance.open_jaw_clearance) it never grasps where the open fingers
+    would land on something. Keeps the last maps (unmasked) for pictures."""
 
     def __init__(
         self,
@@ -261,8 +265,10 @@ class GreedyQPolicy(GuardedPolicy):
         guard: Any = None,
         slide_margin: float = 0.0,
         slide_after_failed_grasps: int = 0,
+        clearance: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> None:
         self.qnet = qnet
+        self.clearance = clearance
         self.guard = guard
         self.slide_margin = slide_margin
         self.slide_after_failed_grasps = slide_after_failed_grasps
@@ -284,6 +290,8 @@ class GreedyQPolicy(GuardedPolicy):
         q = self.qnet.q_maps(obs["color"], obs["height"])
         self.last_q = q
         allowed = q if self.guard is None else self.guard.mask(q)
+        if self.clearance is not None:
+            allowed = mask_blocked_grasps(allowed, self.clearance(obs["height"]))
         limit = self.slide_after_failed_grasps
         slide = best_slide(allowed) if 0 < limit <= self.failed_grasps else None
         action, value = slide or greedy_with_margin(allowed, self.slide_margin)
@@ -378,6 +386,18 @@ def load_learned(checkpoint: str, device: str = "cpu") -> tuple[Config, Any]:
     return config, qnet
 
 
+def clearance_for(config: Config) -> Callable[[np.ndarray], np.ndarray] | None:
+    """The open-jaw clearance test `config.eval.grasp_clearance` asks for (None when off)."""
+    if not config.eval.grasp_clearance:
+        return None
+    return partial(
+        open_jaw_clearance,
+        rotations=config.model.rotations,
+        pixel_size=config.workspace.pixel_size,
+        sim=config.sim,
+    )
+
+
 def build_policy(spec: PolicySpec) -> Any:
     """The policy object of a spec (loads the checkpoint for 'learned')."""
     from gsctl.agents.heuristic import HeuristicPolicy, RandomPolicy
@@ -396,6 +416,7 @@ def build_policy(spec: PolicySpec) -> Any:
             guard_for(config),
             config.eval.slide_margin,
             config.eval.slide_after_failed_grasps,
+            clearance_for(config),
         )
     raise EvaluationError(f"--policy: unknown policy {spec.kind!r}; expected one of {POLICIES}")
 

@@ -489,6 +489,7 @@ def ship_checkpoint(
     full: bool = False,
     slide_margin: float | None = None,
     slide_after_failed_grasps: int | None = None,
+    grasp_clearance: bool | None = None,
 ) -> Path:
     """Write a deployable checkpoint of a run and its training card (`out` with .json).
 
@@ -507,7 +508,9 @@ def ship_checkpoint(
             (None keeps the run's).
         slide_after_failed_grasps: the `eval.slide_after_failed_grasps` it is evaluated
             with (None keeps the run's).
-        An evaluation folder measured with other values of these two is refused.
+        grasp_clearance: the `eval.grasp_clearance` it is evaluated with (None keeps the
+            run's).
+        An evaluation folder measured with other values of these three is refused.
 
     Returns:
         The card's path.
@@ -535,6 +538,7 @@ def ship_checkpoint(
     settings = {
         "slide_margin": slide_margin,
         "slide_after_failed_grasps": slide_after_failed_grasps,
+        "grasp_clearance": grasp_clearance,
     }
     chosen = {name: value for name, value in settings.items() if value is not None}
     if chosen:

@@ -4,6 +4,7 @@ import json
 import math
 
 import cv2
+import numpy as np
 import pytest
 import torch
 from typer.testing import CliRunner
@@ -178,6 +179,22 @@ def test_the_failed_grasp_limit_reaches_the_policy_and_run_json(tmp_path):
         app, ["eval", "--checkpoint", str(ckpt), "--slide-after-failed-grasps", "-1"]
     )
     assert refused.exit_code != 0 and "--slide-after-failed-grasps" in refused.output
+
+
+def test_grasp_clearance_reaches_the_policy_and_run_json(tmp_path):
+    config = smoke()
+    ckpt = _checkpoint(tmp_path, config)
+    scene = _scenario(tmp_path, "one", [("cube", 0.0, 0.0)])
+    out = tmp_path / "out"
+    result = _eval_scene(ckpt, scene, out, "--episodes", "1", "--grasp-clearance")
+    assert result.exit_code == 0, result.output
+    assert json.loads((out / "run.json").read_text())["eval"]["grasp_clearance"] is True
+    spec = PolicySpec(kind="learned", config=config, checkpoint=str(ckpt))
+    assert build_policy(spec).clearance is None
+    on = config.with_overrides(eval={"grasp_clearance": True})
+    policy = build_policy(PolicySpec(kind="learned", config=on, checkpoint=str(ckpt)))
+    n = config.workspace.pixels
+    assert policy.clearance(np.zeros((n, n), np.float32)).shape == (config.model.rotations, n, n)
 
 
 def test_packed_density_runs_random_packed_grids(tmp_path):

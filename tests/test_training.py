@@ -103,14 +103,19 @@ def test_smoke_train_writes_every_file(tmp_path):
     result = ship_measured({"slide_margin": 0.0}, "--slide-margin", "0.2")
     assert result.exit_code == 1 and "slide_margin" in result.output
     assert not refused.exists()
-    measured = {"slide_margin": 0.2, "slide_after_failed_grasps": 3}
+    measured = {"slide_margin": 0.2, "slide_after_failed_grasps": 3, "grasp_clearance": True}
     result = ship_measured(measured, "--slide-margin", "0.2")
     assert result.exit_code == 1 and "--slide-after-failed-grasps" in result.output
     assert not refused.exists()
-    result = ship_measured(measured, "--slide-margin", "0.2", "--slide-after-failed-grasps", "3")
+    options = ("--slide-margin", "0.2", "--slide-after-failed-grasps", "3")
+    result = ship_measured(measured, *options)
+    assert result.exit_code == 1 and "--grasp-clearance" in result.output
+    assert not refused.exists()
+    result = ship_measured(measured, *options, "--grasp-clearance")
     assert result.exit_code == 0, result.output
     config, _ = load_learned(str(refused))
     assert config.eval.slide_margin == 0.2 and config.eval.slide_after_failed_grasps == 3
+    assert config.eval.grasp_clearance
     assert json.loads(refused.with_suffix(".json").read_text())["config"]["eval"] == asdict(
         config.eval
     )

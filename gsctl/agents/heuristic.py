@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, slide_direction
+from gsctl.agents.clearance import FINGER_CLEARANCE_M
 from gsctl.agents.policy import Decision, GuardedPolicy, NullActionGuard, Observation
 from gsctl.config import (
     ACTION_NAMES,
@@ -41,8 +42,6 @@ TOP_BAND_M = 0.01
 """Pixels within this of a segment's highest point form its top, where it is grasped, metres."""
 GRASP_MARGIN_M = 0.01
 """Room left between the open jaws and the object on each side, metres."""
-FINGER_CLEARANCE_M = 0.003
-"""Anything in a finger's path must lie this far below the fingertips, metres."""
 FINGERTIP_RADIUS_M = 0.012
 """Radius of the closed fingertips' footprint seen from above (two closed fingers span
 2 x 12 mm along the jaw axis), metres."""
