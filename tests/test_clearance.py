@@ -5,10 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gsctl.actions import GRASP, LEFT_SLIDE, Action, xy_to_pixel
+from gsctl.actions import GRASP, Action, xy_to_pixel
 from gsctl.agents.clearance import finger_offsets, mask_blocked_grasps, open_jaw_clearance
 from gsctl.config import GRIPPER_MAX_OPENING_M, lite
-from gsctl.evaluation import GreedyQPolicy, clearance_for
 from gsctl.sim.env import GraspSlideEnv
 from gsctl.sim.shapes import ObjectSpec
 
@@ -82,33 +81,6 @@ def test_blocked_grasps_are_masked_and_slides_left_alone() -> None:
     assert mask_blocked_grasps(only_grasps, np.zeros_like(clear)) is only_grasps
     with pytest.raises(ValueError, match="does not match"):
         mask_blocked_grasps(q, clear[:4])
-
-
-class StaticMaps:
-    """Stands in for a Q-network: the same maps for every observation."""
-
-    def __init__(self, q: np.ndarray) -> None:
-        self.q = q
-
-    def q_maps(self, color: np.ndarray, height: np.ndarray) -> np.ndarray:
-        return self.q
-
-
-def test_a_greedy_policy_with_clearance_grasps_where_the_fingers_fit() -> None:
-    height = two_blocks(0.05)
-    q = np.zeros((3, ROTATIONS, N, N))
-    q[GRASP, 0, 54, 54] = 2.0  # best, but the right finger lands on the neighbour
-    q[GRASP, 2, 54, 54] = 1.0
-    q[LEFT_SLIDE] = 0.5
-    obs = {"color": np.zeros((N, N, 3), np.uint8), "height": height}
-    rng = np.random.default_rng(0)
-    assert GreedyQPolicy(StaticMaps(q)).act(obs, rng).action == Action(GRASP, 0, 54, 54)
-    on = CONFIG.with_overrides(eval={"grasp_clearance": True})
-    assert clearance_for(CONFIG) is None
-    policy = GreedyQPolicy(StaticMaps(q), clearance=clearance_for(on))
-    assert policy.act(obs, rng).action == Action(GRASP, 2, 54, 54)
-    # Policies keep the unmasked maps for pictures.
-    assert policy.last_q is q
 
 
 def test_the_cell_stops_the_descent_that_clearance_rules_out() -> None:

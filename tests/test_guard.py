@@ -8,7 +8,7 @@ from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action
 from gsctl.agents.heuristic import HeuristicPolicy
 from gsctl.agents.policy import NullActionGuard, best_slide, greedy_action, guard_for
 from gsctl.config import lite, smoke
-from gsctl.evaluation import GreedyQPolicy, plan_jobs, run_episode
+from gsctl.evaluation import GreedyQPolicy, clearance_for, plan_jobs, run_episode
 from gsctl.sim.env import GraspSlideEnv
 
 ROTATIONS, SIDE = 8, 24
@@ -169,3 +169,24 @@ def test_in_simulation_grasps_that_lift_nothing_lead_to_a_slide(tmp_path):
     assert len(kinds) > 3 and kinds[:3] == [GRASP, GRASP, LEFT_SLIDE]
     assert kinds[3] == GRASP
     assert set(action.kind for action in _episode_actions(tmp_path, guard=True)) == {GRASP}
+
+
+def test_a_greedy_policy_with_clearance_grasps_where_the_fingers_fit() -> None:
+    config = lite()
+    n = config.workspace.pixels
+    height = np.zeros((n, n), np.float32)
+    height[50:60, 50:60] = 0.05
+    height[50:60, 70:76] = 0.05  # under the right finger at rotation 0, clear of it at 2
+    q = np.zeros((3, ROTATIONS, n, n))
+    q[GRASP, 0, 54, 54] = 2.0
+    q[GRASP, 2, 54, 54] = 1.0
+    q[LEFT_SLIDE] = 0.5
+    obs = {"color": np.zeros((n, n, 3), np.uint8), "height": height}
+    rng = np.random.default_rng(0)
+    assert GreedyQPolicy(StaticMaps(q)).act(obs, rng).action == Action(GRASP, 0, 54, 54)
+    assert clearance_for(config) is None
+    on = config.with_overrides(eval={"grasp_clearance": True})
+    policy = GreedyQPolicy(StaticMaps(q), clearance=clearance_for(on))
+    assert policy.act(obs, rng).action == Action(GRASP, 2, 54, 54)
+    # Policies keep the unmasked maps for pictures.
+    assert policy.last_q is q
