@@ -135,6 +135,16 @@ ClearanceOption = Annotated[
     ),
 ]
 """The evaluation commands' `eval.grasp_clearance`."""
+AvoidFailedOption = Annotated[
+    bool | None,
+    typer.Option(
+        "--avoid-failed-grasps/--retry-failed-grasps",
+        help="A learned policy does not repeat a grasp that placed nothing until a grasp "
+        "places an object or a slide runs (default: the checkpoint's).",
+        show_default=False,
+    ),
+]
+"""The evaluation commands' `eval.avoid_failed_grasps`."""
 
 
 def checked_backbone(name: str) -> str:
@@ -385,6 +395,7 @@ def _policy_spec(
     slide_margin: float | None = None,
     slide_after: int | None = None,
     grasp_clearance: bool | None = None,
+    avoid_failed: bool | None = None,
 ) -> Any:
     from gsctl.evaluation import PolicySpec, load_learned
     from gsctl.results import CheckpointError
@@ -416,6 +427,8 @@ def _policy_spec(
         config = config.with_overrides(eval={"slide_after_failed_grasps": slide_after})
     if grasp_clearance is not None:
         config = config.with_overrides(eval={"grasp_clearance": grasp_clearance})
+    if avoid_failed is not None:
+        config = config.with_overrides(eval={"avoid_failed_grasps": avoid_failed})
     return PolicySpec(
         kind=policy.value,
         config=config,
@@ -563,6 +576,7 @@ def eval_command(
     slide_margin: SlideMarginOption = None,
     slide_after_failed_grasps: SlideAfterOption = None,
     grasp_clearance: ClearanceOption = None,
+    avoid_failed_grasps: AvoidFailedOption = None,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
     gui: Annotated[bool, typer.Option("--gui", help="Open PyBullet's window.")] = False,
 ) -> None:
@@ -590,6 +604,7 @@ def eval_command(
             slide_margin=slide_margin,
             slide_after=slide_after_failed_grasps,
             grasp_clearance=grasp_clearance,
+            avoid_failed=avoid_failed_grasps,
         )
         complicated = complicated_scenarios() if "complicated" in densities else []
         for path in complicated:
@@ -627,6 +642,7 @@ def test_clutter(
     slide_margin: SlideMarginOption = None,
     slide_after_failed_grasps: SlideAfterOption = None,
     grasp_clearance: ClearanceOption = None,
+    avoid_failed_grasps: AvoidFailedOption = None,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
 ) -> None:
     """The paper's Table 1: min, medium, max clutter and the complicated scenarios."""
@@ -645,6 +661,7 @@ def test_clutter(
             slide_margin=slide_margin,
             slide_after=slide_after_failed_grasps,
             grasp_clearance=grasp_clearance,
+            avoid_failed=avoid_failed_grasps,
         )
         complicated = complicated_scenarios()
         for path in complicated:
@@ -709,6 +726,14 @@ def compare(
             help="Learned variants never grasp where an open finger would land on something.",
         ),
     ] = False,
+    avoid_failed_grasps: Annotated[
+        bool,
+        typer.Option(
+            "--avoid-failed-grasps/--retry-failed-grasps",
+            help="Learned variants do not repeat a grasp that placed nothing until a grasp "
+            "places an object or a slide runs.",
+        ),
+    ] = False,
 ) -> None:
     """Train and evaluate variants side by side (G&S, baseline, ResNet, ablations)."""
     from gsctl.compare import run_compare
@@ -723,6 +748,7 @@ def compare(
                     "slide_margin": slide_margin,
                     "slide_after_failed_grasps": slide_after_failed_grasps,
                     "grasp_clearance": grasp_clearance,
+                    "avoid_failed_grasps": avoid_failed_grasps,
                 }
             ),
             episodes=episodes,
@@ -871,13 +897,29 @@ def ship(
             "something (default: the run's).",
         ),
     ] = None,
+    avoid_failed_grasps: Annotated[
+        bool | None,
+        typer.Option(
+            "--avoid-failed-grasps/--retry-failed-grasps",
+            help="Whether the shipped policy avoids repeating a grasp that placed nothing "
+            "(default: the run's).",
+            show_default=False,
+        ),
+    ] = None,
 ) -> None:
     """Write a run's weights as a deployable checkpoint with its training card."""
     from gsctl.training import ship_checkpoint
 
     with user_errors():
         card = ship_checkpoint(
-            run, out, results, full, slide_margin, slide_after_failed_grasps, grasp_clearance
+            run,
+            out,
+            results,
+            full,
+            slide_margin,
+            slide_after_failed_grasps,
+            grasp_clearance,
+            avoid_failed_grasps,
         )
         console.print(f"wrote {out} and {card}")
 

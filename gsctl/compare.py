@@ -620,6 +620,7 @@ def run_compare(
             config.eval.slide_after_failed_grasps if evaluate_variants else None
         ),
         "grasp_clearance": config.eval.grasp_clearance if evaluate_variants else None,
+        "avoid_failed_grasps": config.eval.avoid_failed_grasps if evaluate_variants else None,
         "categories": chosen if evaluate_variants else [],
         "pretrained": pretrained,
         "runs": {item.variant: str(item.run_dir) for item in learned},
@@ -654,6 +655,7 @@ def run_compare(
                 "slide_margin": config.eval.slide_margin,
                 "slide_after_failed_grasps": config.eval.slide_after_failed_grasps,
                 "grasp_clearance": config.eval.grasp_clearance,
+                "avoid_failed_grasps": config.eval.avoid_failed_grasps,
             }
             spec = PolicySpec(
                 kind="learned",

@@ -349,6 +349,9 @@ class EvalConfig:
     grasp_clearance: bool = False
     """A greedy learned policy never grasps where an open finger would land on something
     (gsctl.agents.clearance.open_jaw_clearance); off, any grasp may be chosen."""
+    avoid_failed_grasps: bool = False
+    """A greedy learned policy does not repeat a grasp that placed nothing (same jaw pose,
+    within `guard_radius_m`) until a grasp places an object or a slide runs."""
 
 
 @dataclass(frozen=True)

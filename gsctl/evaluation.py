@@ -36,6 +36,7 @@ from gsctl.agents.policy import (
     Decision,
     GuardedPolicy,
     best_slide,
+    failed_grasp_memory,
     greedy_with_margin,
     guard_for,
 )
@@ -266,24 +267,35 @@ class GreedyQPolicy(GuardedPolicy):
         slide_margin: float = 0.0,
         slide_after_failed_grasps: int = 0,
         clearance: Callable[[np.ndarray], np.ndarray] | None = None,
+        failed: Any = None,
     ) -> None:
         self.qnet = qnet
         self.clearance = clearance
         self.guard = guard
         self.slide_margin = slide_margin
         self.slide_after_failed_grasps = slide_after_failed_grasps
+        self.failed = failed
         self.failed_grasps = 0
         self.last_q: np.ndarray | None = None
 
     def start_episode(self) -> None:
-        """A new scene: the guard forgets and the failed-grasp count restarts."""
+        """A new scene: the guard and the failed-grasp memory forget, the count restarts."""
         super().start_episode()
+        if self.failed is not None:
+            self.failed.reset()
         self.failed_grasps = 0
 
-    def record_outcome(self, action: Any, changed: bool, grasped: bool = False) -> None:
-        """Tell the guard; count grasps in a row that lifted nothing."""
-        super().record_outcome(action, changed, grasped)
-        self.failed_grasps = self.failed_grasps + 1 if action.kind == GRASP and not grasped else 0
+    def record_outcome(
+        self, action: Any, changed: bool, grasped: bool = False, placed: bool = False
+    ) -> None:
+        """Tell the guard; count grasps in a row that lifted nothing, remember grasps that
+        placed nothing."""
+        super().record_outcome(action, changed, grasped, placed)
+        is_grasp = action.kind == GRASP
+        self.failed_grasps = self.failed_grasps + 1 if is_grasp and not grasped else 0
+        if self.failed is not None:
+            # The memory's "changed" is what ends a streak of failed grasps.
+            self.failed.record(action, changed=not (is_grasp and not placed))
 
     def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator) -> Any:
         """Greedy decision for one observation."""
@@ -292,6 +304,8 @@ class GreedyQPolicy(GuardedPolicy):
         allowed = q if self.guard is None else self.guard.mask(q)
         if self.clearance is not None:
             allowed = mask_blocked_grasps(allowed, self.clearance(obs["height"]))
+        if self.failed is not None:
+            allowed = self.failed.mask(allowed)
         limit = self.slide_after_failed_grasps
         slide = best_slide(allowed) if 0 < limit <= self.failed_grasps else None
         action, value = slide or greedy_with_margin(allowed, self.slide_margin)
@@ -416,7 +430,8 @@ def build_policy(spec: PolicySpec) -> Any:
             guard_for(config),
             config.eval.slide_margin,
             config.eval.slide_after_failed_grasps,
-            clearance_for(config),
+            clearance=clearance_for(config),
+            failed=failed_grasp_memory(config),
         )
     raise EvaluationError(f"--policy: unknown policy {spec.kind!r}; expected one of {POLICIES}")
 
@@ -462,7 +477,10 @@ def run_episode(
         )
         if hasattr(policy, "record_outcome"):
             policy.record_outcome(
-                decision.action, bool(info["changed"]), grasped=bool(info["grasped"])
+                decision.action,
+                bool(info["changed"]),
+                grasped=bool(info["grasped"]),
+                placed=bool(info["placed"]),
             )
         if hasattr(policy, "observe"):
             policy.observe(obs, decision, float(reward), next_obs, bool(terminated))

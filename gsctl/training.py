@@ -490,6 +490,7 @@ def ship_checkpoint(
     slide_margin: float | None = None,
     slide_after_failed_grasps: int | None = None,
     grasp_clearance: bool | None = None,
+    avoid_failed_grasps: bool | None = None,
 ) -> Path:
     """Write a deployable checkpoint of a run and its training card (`out` with .json).
 
@@ -510,7 +511,9 @@ def ship_checkpoint(
             with (None keeps the run's).
         grasp_clearance: the `eval.grasp_clearance` it is evaluated with (None keeps the
             run's).
-        An evaluation folder measured with other values of these three is refused.
+        avoid_failed_grasps: the `eval.avoid_failed_grasps` it is evaluated with (None
+            keeps the run's).
+        An evaluation folder measured with other values of these four is refused.
 
     Returns:
         The card's path.
@@ -539,6 +542,7 @@ def ship_checkpoint(
         "slide_margin": slide_margin,
         "slide_after_failed_grasps": slide_after_failed_grasps,
         "grasp_clearance": grasp_clearance,
+        "avoid_failed_grasps": avoid_failed_grasps,
     }
     chosen = {name: value for name, value in settings.items() if value is not None}
     if chosen:

@@ -197,6 +197,20 @@ def test_grasp_clearance_reaches_the_policy_and_run_json(tmp_path):
     assert policy.clearance(np.zeros((n, n), np.float32)).shape == (config.model.rotations, n, n)
 
 
+def test_the_failed_grasp_memory_reaches_the_policy_and_run_json(tmp_path):
+    config = smoke()
+    ckpt = _checkpoint(tmp_path, config)
+    scene = _scenario(tmp_path, "one", [("cube", 0.0, 0.0)])
+    out = tmp_path / "out"
+    result = _eval_scene(ckpt, scene, out, "--episodes", "1", "--avoid-failed-grasps")
+    assert result.exit_code == 0, result.output
+    assert json.loads((out / "run.json").read_text())["eval"]["avoid_failed_grasps"] is True
+    spec = PolicySpec(kind="learned", config=config, checkpoint=str(ckpt))
+    assert build_policy(spec).failed is None
+    on = config.with_overrides(eval={"avoid_failed_grasps": True})
+    assert build_policy(PolicySpec(kind="learned", config=on, checkpoint=str(ckpt))).failed
+
+
 def test_packed_density_runs_random_packed_grids(tmp_path):
     out = tmp_path / "out"
     result = runner.invoke(

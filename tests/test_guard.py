@@ -6,7 +6,13 @@ import numpy as np
 
 from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action
 from gsctl.agents.heuristic import HeuristicPolicy
-from gsctl.agents.policy import NullActionGuard, best_slide, greedy_action, guard_for
+from gsctl.agents.policy import (
+    NullActionGuard,
+    best_slide,
+    failed_grasp_memory,
+    greedy_action,
+    guard_for,
+)
 from gsctl.config import lite, smoke
 from gsctl.evaluation import GreedyQPolicy, clearance_for, plan_jobs, run_episode
 from gsctl.sim.env import GraspSlideEnv
@@ -130,6 +136,48 @@ def test_a_greedy_policy_slides_after_its_limit_of_failed_grasps() -> None:
     for _ in range(5):
         never.record_outcome(grasp, changed=True, grasped=False)
     assert never.act(obs, rng).action == grasp
+
+
+def test_a_grasp_that_placed_nothing_is_not_repeated_until_one_places_or_a_slide_runs() -> None:
+    obs = {"color": np.zeros((SIDE, SIDE, 3), np.uint8), "height": np.zeros((SIDE, SIDE))}
+    rng = np.random.default_rng(0)
+    q = peaked_maps()
+    peak = Action(GRASP, 1, 10, 10)
+    memory = NullActionGuard(ROTATIONS, radius_px=2.0)
+    policy = GreedyQPolicy(StaticMaps(q), failed=memory)
+    assert policy.act(obs, rng).action == peak
+    # The miss nudged the scene (changed), which would clear the plain guard.
+    policy.record_outcome(peak, changed=True, grasped=False)
+    second = policy.act(obs, rng).action
+    assert second.kind == GRASP and (second.row - 10) ** 2 + (second.col - 10) ** 2 > 2.0**2
+    policy.record_outcome(second, changed=True, grasped=False)
+    third = policy.act(obs, rng).action
+    assert third not in (peak, second) and not memory.forbids(third)
+    # A grasp that lifts an object but does not place it is remembered too (it was put
+    # back down for want of a path, or dropped); one that places an object frees them all.
+    policy.record_outcome(third, changed=True, grasped=True)
+    fourth = policy.act(obs, rng).action
+    assert fourth not in (peak, second, third)
+    policy.record_outcome(fourth, changed=True, grasped=True, placed=True)
+    assert policy.act(obs, rng).action == peak
+    policy.record_outcome(peak, changed=True, grasped=False)
+    assert policy.act(obs, rng).action != peak
+    policy.record_outcome(Action(LEFT_SLIDE, 0, 3, 3), changed=False)
+    assert policy.act(obs, rng).action == peak
+    policy.record_outcome(peak, changed=True, grasped=False)
+    policy.start_episode()
+    assert policy.act(obs, rng).action == peak
+    # Without the memory the same grasp is chosen again after a miss.
+    plain = GreedyQPolicy(StaticMaps(q))
+    plain.record_outcome(peak, changed=True, grasped=False)
+    assert plain.act(obs, rng).action == peak
+
+
+def test_the_failed_grasp_memory_follows_the_eval_config() -> None:
+    config = lite()
+    assert failed_grasp_memory(config) is None
+    memory = failed_grasp_memory(config.with_overrides(eval={"avoid_failed_grasps": True}))
+    assert memory is not None and memory.radius_px == guard_for(config).radius_px
 
 
 GRASP_BONUS = 1e3

@@ -111,11 +111,15 @@ def test_smoke_train_writes_every_file(tmp_path):
     result = ship_measured(measured, *options)
     assert result.exit_code == 1 and "--grasp-clearance" in result.output
     assert not refused.exists()
-    result = ship_measured(measured, *options, "--grasp-clearance")
+    avoiding = {**measured, "avoid_failed_grasps": True}
+    result = ship_measured(avoiding, *options, "--grasp-clearance")
+    assert result.exit_code == 1 and "--avoid-failed-grasps" in result.output
+    assert not refused.exists()
+    result = ship_measured(avoiding, *options, "--grasp-clearance", "--avoid-failed-grasps")
     assert result.exit_code == 0, result.output
     config, _ = load_learned(str(refused))
     assert config.eval.slide_margin == 0.2 and config.eval.slide_after_failed_grasps == 3
-    assert config.eval.grasp_clearance
+    assert config.eval.grasp_clearance and config.eval.avoid_failed_grasps
     assert json.loads(refused.with_suffix(".json").read_text())["config"]["eval"] == asdict(
         config.eval
     )

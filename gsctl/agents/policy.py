@@ -241,9 +241,12 @@ class GuardedPolicy:
         if self.guard is not None:
             self.guard.reset()
 
-    def record_outcome(self, action: Action, changed: bool, grasped: bool = False) -> None:
+    def record_outcome(
+        self, action: Action, changed: bool, grasped: bool = False, placed: bool = False
+    ) -> None:
         """Tell the guard what the executed action did (`grasped`: a grasp lifted an
-        object; policies that count failed grasps use it)."""
+        object, `placed`: it reached the basket; policies that remember failed grasps
+        use them)."""
         if self.guard is not None:
             self.guard.record(action, changed)
 
@@ -251,6 +254,16 @@ class GuardedPolicy:
 def guard_for(config: Config) -> NullActionGuard | None:
     """The guard `config.eval` asks for (None when `eval.guard` is off)."""
     if not config.eval.guard:
+        return None
+    return NullActionGuard(
+        config.model.rotations, config.eval.guard_radius_m / config.workspace.pixel_size
+    )
+
+
+def failed_grasp_memory(config: Config) -> NullActionGuard | None:
+    """The memory of grasps that placed nothing `config.eval` asks for (None when
+    `eval.avoid_failed_grasps` is off); it rules out the same positions as the guard."""
+    if not config.eval.avoid_failed_grasps:
         return None
     return NullActionGuard(
         config.model.rotations, config.eval.guard_radius_m / config.workspace.pixel_size
