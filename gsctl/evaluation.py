@@ -258,7 +258,9 @@ class GreedyQPolicy(GuardedPolicy):
     `slide_after_failed_grasps` grasps in a row that lifted nothing (0: never) it takes
     its best slide instead. With `clearance` (heightmap -> (R, H, W) bool, such as
     gsctl.agents.clearance.open_jaw_clearance) it never grasps where the open fingers
-    would land on something. Keeps the last maps (unmasked) for pictures."""
+    would land on something; with a `failed` memory (a NullActionGuard of the grasps that
+    placed nothing, cleared when a grasp places an object or a slide runs) it does not
+    repeat those grasps. Keeps the last maps (unmasked) for pictures."""
 
     def __init__(
         self,

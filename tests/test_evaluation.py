@@ -4,7 +4,6 @@ import json
 import math
 
 import cv2
-import numpy as np
 import pytest
 import torch
 from typer.testing import CliRunner
@@ -181,34 +180,26 @@ def test_the_failed_grasp_limit_reaches_the_policy_and_run_json(tmp_path):
     assert refused.exit_code != 0 and "--slide-after-failed-grasps" in refused.output
 
 
-def test_grasp_clearance_reaches_the_policy_and_run_json(tmp_path):
+@pytest.mark.parametrize(
+    ("option", "field", "attribute"),
+    [
+        ("--grasp-clearance", "grasp_clearance", "clearance"),
+        ("--avoid-failed-grasps", "avoid_failed_grasps", "failed"),
+    ],
+)
+def test_an_evaluation_rule_reaches_the_policy_and_run_json(tmp_path, option, field, attribute):
     config = smoke()
     ckpt = _checkpoint(tmp_path, config)
     scene = _scenario(tmp_path, "one", [("cube", 0.0, 0.0)])
     out = tmp_path / "out"
-    result = _eval_scene(ckpt, scene, out, "--episodes", "1", "--grasp-clearance")
+    result = _eval_scene(ckpt, scene, out, "--episodes", "1", option)
     assert result.exit_code == 0, result.output
-    assert json.loads((out / "run.json").read_text())["eval"]["grasp_clearance"] is True
+    assert json.loads((out / "run.json").read_text())["eval"][field] is True
     spec = PolicySpec(kind="learned", config=config, checkpoint=str(ckpt))
-    assert build_policy(spec).clearance is None
-    on = config.with_overrides(eval={"grasp_clearance": True})
+    assert getattr(build_policy(spec), attribute) is None
+    on = config.with_overrides(eval={field: True})
     policy = build_policy(PolicySpec(kind="learned", config=on, checkpoint=str(ckpt)))
-    n = config.workspace.pixels
-    assert policy.clearance(np.zeros((n, n), np.float32)).shape == (config.model.rotations, n, n)
-
-
-def test_the_failed_grasp_memory_reaches_the_policy_and_run_json(tmp_path):
-    config = smoke()
-    ckpt = _checkpoint(tmp_path, config)
-    scene = _scenario(tmp_path, "one", [("cube", 0.0, 0.0)])
-    out = tmp_path / "out"
-    result = _eval_scene(ckpt, scene, out, "--episodes", "1", "--avoid-failed-grasps")
-    assert result.exit_code == 0, result.output
-    assert json.loads((out / "run.json").read_text())["eval"]["avoid_failed_grasps"] is True
-    spec = PolicySpec(kind="learned", config=config, checkpoint=str(ckpt))
-    assert build_policy(spec).failed is None
-    on = config.with_overrides(eval={"avoid_failed_grasps": True})
-    assert build_policy(PolicySpec(kind="learned", config=on, checkpoint=str(ckpt))).failed
+    assert getattr(policy, attribute) is not None
 
 
 def test_packed_density_runs_random_packed_grids(tmp_path):

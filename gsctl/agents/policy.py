@@ -251,20 +251,19 @@ class GuardedPolicy:
             self.guard.record(action, changed)
 
 
-def guard_for(config: Config) -> NullActionGuard | None:
-    """The guard `config.eval` asks for (None when `eval.guard` is off)."""
-    if not config.eval.guard:
-        return None
+def _action_memory(config: Config) -> NullActionGuard:
+    """A NullActionGuard over `config`'s rotations and `eval.guard_radius_m`."""
     return NullActionGuard(
         config.model.rotations, config.eval.guard_radius_m / config.workspace.pixel_size
     )
+
+
+def guard_for(config: Config) -> NullActionGuard | None:
+    """The guard `config.eval` asks for (None when `eval.guard` is off)."""
+    return _action_memory(config) if config.eval.guard else None
 
 
 def failed_grasp_memory(config: Config) -> NullActionGuard | None:
     """The memory of grasps that placed nothing `config.eval` asks for (None when
     `eval.avoid_failed_grasps` is off); it rules out the same positions as the guard."""
-    if not config.eval.avoid_failed_grasps:
-        return None
-    return NullActionGuard(
-        config.model.rotations, config.eval.guard_radius_m / config.workspace.pixel_size
-    )
+    return _action_memory(config) if config.eval.avoid_failed_grasps else None
