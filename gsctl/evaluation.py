@@ -35,6 +35,7 @@ from gsctl.agents.clearance import mask_blocked_grasps, open_jaw_clearance
 from gsctl.agents.policy import (
     Decision,
     GuardedPolicy,
+    NullActionGuard,
     best_slide,
     failed_grasp_memory,
     greedy_with_margin,
@@ -269,7 +270,7 @@ class GreedyQPolicy(GuardedPolicy):
         slide_margin: float = 0.0,
         slide_after_failed_grasps: int = 0,
         clearance: Callable[[np.ndarray], np.ndarray] | None = None,
-        failed: Any = None,
+        failed: NullActionGuard | None = None,
     ) -> None:
         self.qnet = qnet
         self.clearance = clearance
