@@ -78,6 +78,7 @@ from rich.table import Table
 from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, slide_direction
 from gsctl.agents.heuristic import FINGERTIP_RADIUS_M, OCCUPIED_M
 from gsctl.config import Config, ModelConfig, paper
+from gsctl.errors import GsctlError
 from gsctl.model.backbones import set_bn_folding
 from gsctl.results import atomic_write_text
 
@@ -139,7 +140,7 @@ SETTINGS: tuple[str, ...] = (
 """Numbers that describe the run rather than measure it."""
 
 
-class BenchError(RuntimeError):
+class BenchError(GsctlError):
     """A measurement that could not be made (e.g. a failed memory subprocess)."""
 
 

@@ -23,6 +23,7 @@ from rich.table import Table
 
 from gsctl import __version__
 from gsctl.config import BACKBONES, ConfigError, preset
+from gsctl.errors import GsctlError
 
 app = typer.Typer(
     name="gsctl",
@@ -72,29 +73,6 @@ class PolicyName(StrEnum):
 class ExportFormat(StrEnum):
     torchscript = "torchscript"
     onnx = "onnx"
-
-
-def _user_errors() -> tuple[type[BaseException], ...]:
-    """Exceptions that mean bad input or a refused file: one line, exit 1."""
-    from gsctl.evaluation import EvaluationError
-    from gsctl.model.backbones import PretrainedError
-    from gsctl.results import CheckpointError
-    from gsctl.scenarios import ScenarioError
-    from gsctl.training import TrainingError
-
-    errors: list[type[BaseException]] = [
-        ConfigError,
-        CheckpointError,
-        EvaluationError,
-        ScenarioError,
-        TrainingError,
-        PretrainedError,
-    ]
-    from gsctl.compare import CompareError
-    from gsctl.export import ExportError
-
-    errors += [CompareError, ExportError]
-    return tuple(errors)
 
 
 GuardOption = Annotated[
@@ -161,7 +139,7 @@ def user_errors() -> Iterator[None]:
     """Turn domain errors into `error: <message>` and exit code 1."""
     try:
         yield
-    except _user_errors() as exc:
+    except GsctlError as exc:
         message = escape(str(exc))
         err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
         raise typer.Exit(1) from None

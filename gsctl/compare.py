@@ -54,6 +54,7 @@ from typing import Any
 from rich.table import Table
 
 from gsctl.config import Config, ConfigError
+from gsctl.errors import GsctlError
 
 VARIANTS: tuple[str, ...] = (
     "gs",
@@ -125,7 +126,7 @@ NO_PRETRAINED_NEEDS = (
 )
 
 
-class CompareError(ValueError):
+class CompareError(GsctlError):
     """Bad compare input (unknown variant, unmatched --from folder, ...); the message names it."""
 
 

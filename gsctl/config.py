@@ -22,6 +22,8 @@ import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
+from gsctl.errors import GsctlError
+
 ACTION_NAMES: tuple[str, ...] = ("grasp", "left_slide", "right_slide")
 """The three primitives, in the order of the Q-network's first output axis."""
 
@@ -46,7 +48,7 @@ GRIPPER_MAX_OPENING_M = 2.0 * FINGER_TRAVEL_M
 """Full opening between the pads, metres (the RG2's 110 mm)."""
 
 
-class ConfigError(ValueError):
+class ConfigError(GsctlError):
     """A configuration value or file that cannot be used; the message names it."""
 
 

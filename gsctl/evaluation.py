@@ -42,6 +42,7 @@ from gsctl.agents.policy import (
     guard_for,
 )
 from gsctl.config import DENSITIES, PACKED, Config, ConfigError
+from gsctl.errors import GsctlError
 from gsctl.results import write_csv
 
 EPISODE_COLUMNS: tuple[str, ...] = (
@@ -89,7 +90,7 @@ Z95 = 1.96
 """Normal quantile of a two-sided 95% confidence interval."""
 
 
-class EvaluationError(ValueError):
+class EvaluationError(GsctlError):
     """Bad evaluation input (unknown density or policy, missing files); the message names it."""
 
 

@@ -26,6 +26,7 @@ from torch import Tensor, nn
 
 from gsctl import __version__
 from gsctl.config import ACTION_NAMES, Config, rotation_yaw_deg
+from gsctl.errors import GsctlError
 from gsctl.results import atomic_write_text, atomic_write_with
 
 FORMATS: tuple[str, ...] = ("torchscript", "onnx")
@@ -52,7 +53,7 @@ OUTPUT_NAME = "q"
 """Name of the exported model's output."""
 
 
-class ExportError(ValueError):
+class ExportError(GsctlError):
     """An export that cannot be done (unknown format, missing extra, bad output path)."""
 
 

@@ -17,13 +17,15 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from gsctl.errors import GsctlError
+
 CHECKPOINT_FORMAT = "gsctl-checkpoint"
 """Value of the `format` key of every gsctl checkpoint."""
 CHECKPOINT_VERSION = 1
 """Checkpoint layout version; bumped when the layout changes incompatibly."""
 
 
-class CheckpointError(ValueError):
+class CheckpointError(GsctlError):
     """A checkpoint file that is missing, unreadable or not a usable gsctl checkpoint."""
 
 

@@ -36,6 +36,7 @@ import numpy as np
 import pybullet as p
 
 from gsctl.config import DENSITIES, SimConfig, WorkspaceConfig
+from gsctl.errors import GsctlError
 from gsctl.sim.camera import HeightmapSensor
 from gsctl.sim.shapes import SHAPE_NAMES, SHAPES, ObjectSpec, footprint_corners, spawn_objects
 
@@ -93,7 +94,7 @@ PACKED_TRIES = 64
 """Random placements tried for a grid, or for one free object, before giving up on it."""
 
 
-class ScenarioError(ValueError):
+class ScenarioError(GsctlError):
     """A scenario file or clutter request that cannot be used; the message names file and object."""
 
 

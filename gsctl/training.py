@@ -31,6 +31,7 @@ import torch
 
 from gsctl.actions import Outcome, succeeded
 from gsctl.config import PACKED, Config, ConfigError, EvalConfig
+from gsctl.errors import GsctlError
 from gsctl.evaluation import checkpoint_config, episode_metrics, episode_seed
 from gsctl.results import (
     CHECKPOINT_FORMAT,
@@ -87,7 +88,7 @@ TRAIN_CATEGORY = "train"
 """Category name that seeds training scenes (never used by evaluation)."""
 
 
-class TrainingError(ValueError):
+class TrainingError(GsctlError):
     """Bad training input (foreign or empty run folder, missing file); the message names it."""
 
 

@@ -25,6 +25,7 @@ from torch import Tensor, nn
 from torch.utils.checkpoint import checkpoint
 
 from gsctl.config import BACKBONES
+from gsctl.errors import GsctlError
 
 TRUNK_NAMES: tuple[str, ...] = BACKBONES
 """Names accepted by `build_trunk`."""
@@ -55,7 +56,7 @@ _OLD_DENSENET_KEY = re.compile(r"(denselayer\d+\.)(norm|relu|conv)\.([12])\.")
 _NUM_BATCHES = "num_batches_tracked"
 
 
-class PretrainedError(ValueError):
+class PretrainedError(GsctlError):
     """A pretrained state-dict file that cannot be loaded; the message names the file and key."""
 
 
