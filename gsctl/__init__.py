@@ -1,3 +1,3 @@
 """gsctl: Grasp & Slide deep Q-learning for pick-and-place in clutter."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

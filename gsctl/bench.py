@@ -71,16 +71,26 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 from rich.table import Table
 
 from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, slide_direction
-from gsctl.agents.heuristic import FINGERTIP_RADIUS_M, OCCUPIED_M
+from gsctl.agents.factory import build_learner
+from gsctl.agents.greedy import GreedyQPolicy
+from gsctl.agents.heuristic import FINGERTIP_RADIUS_M, OCCUPIED_M, HeuristicPolicy, find_blobs
+from gsctl.agents.policy import Observation, Policy
+from gsctl.agents.replay import Transition
 from gsctl.config import Config, ModelConfig, paper
 from gsctl.errors import GsctlError
+from gsctl.export import sample_heightmaps
 from gsctl.model.backbones import set_bn_folding
+from gsctl.model.qnet import QNetwork, argmax_action
 from gsctl.results import atomic_write_text
+from gsctl.rollout import EpisodeHook, run_episode
+from gsctl.sim.env import GraspSlideEnv
+from gsctl.training import resolve_device
 
 BENCH_OBJECTS = 10
 """Objects in the benchmark clutters (the paper's training N)."""
@@ -210,8 +220,6 @@ def machine_description(device: torch.device) -> str:
 
 def random_heightmaps(pixels: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Random colour (pixels, pixels, 3) uint8 and height (pixels, pixels) float32 metres."""
-    from gsctl.export import sample_heightmaps
-
     return sample_heightmaps(pixels, seed=int(rng.integers(2**31)))
 
 
@@ -327,8 +335,6 @@ def memory_step(
         {"added_bytes": the largest peak a step added, "step_s": median step time,
         "padded_px"}.
     """
-    from gsctl.model.qnet import QNetwork
-
     torch.set_num_threads(bench_threads())
     torch.manual_seed(seed)
     dev = torch.device(device)
@@ -449,16 +455,12 @@ def measure_memory(
 
 def build_network(config: Config, device: torch.device) -> torch.nn.Module:
     """The preset's Q-network with seeded random weights, in eval mode."""
-    from gsctl.model.qnet import QNetwork
-
     torch.manual_seed(BENCH_SEED)
     return QNetwork(config.model, config.workspace.pixels).to(device).eval()
 
 
 def measure_decision(qnet: torch.nn.Module, repeat: int, device: torch.device) -> list[float]:
     """Milliseconds of one greedy decision (q_maps + argmax) on a random heightmap."""
-    from gsctl.model.qnet import argmax_action
-
     color, height = random_heightmaps(qnet.pixels, np.random.default_rng(BENCH_SEED))
     times = timed(lambda: argmax_action(qnet.q_maps(color, height)), repeat)
     return [1e3 * t for t in times]
@@ -526,8 +528,6 @@ def measure_forward_ratios(
 
 
 def _random_transition(pixels: int, rotations: int, rng: np.random.Generator) -> Any:
-    from gsctl.agents.replay import Transition
-
     color, height = random_heightmaps(pixels, rng)
     next_color, next_height = random_heightmaps(pixels, rng)
     kind = int(rng.integers(3))
@@ -540,8 +540,6 @@ def _random_transition(pixels: int, rotations: int, rng: np.random.Generator) ->
 
 def measure_train_step(config: Config, device: torch.device, repeat: int) -> list[float]:
     """Milliseconds of one learner update, with the replay already holding enough transitions."""
-    from gsctl.training import build_learner
-
     learner = build_learner(config.with_overrides(train={"seed": BENCH_SEED}), device)
     rng = np.random.default_rng(BENCH_SEED)
     pixels, rotations = config.workspace.pixels, config.model.rotations
@@ -563,8 +561,6 @@ def measure_train_step(config: Config, device: torch.device, repeat: int) -> lis
 
 def grasp_action(config: Config, obs: dict[str, np.ndarray]) -> Action:
     """The heuristic policy's grasp; its fallback (the highest object) when it would slide."""
-    from gsctl.agents.heuristic import HeuristicPolicy, find_blobs
-
     decision = HeuristicPolicy(config).act(obs, np.random.default_rng(BENCH_SEED))
     if decision.action.kind == GRASP:
         return decision.action
@@ -582,10 +578,6 @@ def slide_action(config: Config, obs: dict[str, np.ndarray]) -> Action:
     the one farthest from every other object wins (the gripper's body is wider than its
     fingertips, so tall neighbours next to the start would stop the descent).
     """
-    import cv2
-
-    from gsctl.agents.heuristic import find_blobs
-
     height = np.asarray(obs["height"], dtype=np.float32)
     side, rotations = height.shape[0], config.model.rotations
     clearance_px = (FINGERTIP_RADIUS_M + SLIDE_GAP_M) / config.workspace.pixel_size
@@ -622,8 +614,6 @@ def slide_action(config: Config, obs: dict[str, np.ndarray]) -> Action:
 
 def measure_sim(config: Config, repeat: int, log: Callable[[str], None]) -> dict[str, list[float]]:
     """Grasp and slide wall times, reset times and real-time factors, one clutter per repetition."""
-    from gsctl.sim.env import GraspSlideEnv
-
     env = GraspSlideEnv(config, seed=BENCH_SEED)
     out: dict[str, list[float]] = {
         k: [] for k in ("sim_grasp_s", "sim_slide_s", "sim_reset_s", "sim_realtime_factor")
@@ -664,32 +654,32 @@ def episode_repeat(repeat: int) -> int:
     return min(repeat, EPISODE_REPEAT_CAP)
 
 
+class _EpisodeTimer(EpisodeHook):
+    """Notes when an episode's scene is ready: the episode time excludes the reset."""
+
+    start = 0.0
+
+    def on_reset(self, env: GraspSlideEnv, policy: Policy, obs: Observation, info: Any) -> None:
+        self.start = time.perf_counter()
+
+
 def measure_episode(
     config: Config, qnet: torch.nn.Module, repeat: int, log: Callable[[str], None]
 ) -> dict[str, list[float]]:
     """Wall seconds and actions of `repeat` whole greedy episodes of the preset's network."""
-    from gsctl.evaluation import GreedyQPolicy
-    from gsctl.sim.env import GraspSlideEnv
-
     env = GraspSlideEnv(config, seed=BENCH_SEED)
     policy = GreedyQPolicy(qnet)
     rng = np.random.default_rng(BENCH_SEED)
+    timer = _EpisodeTimer()
     seconds, actions = [], []
     try:
         for rep in range(repeat):
-            obs, _ = env.reset(seed=BENCH_SEED + 100 + rep, options={"objects": BENCH_OBJECTS})
-            start = time.perf_counter()
-            done, count = False, 0
-            while not done:
-                obs, _, terminated, truncated, info = env.step(policy.act(obs, rng).action)
-                count += 1
-                done = terminated or truncated
-            seconds.append(time.perf_counter() - start)
-            actions.append(count)
-            log(
-                f"  episode {rep}: {count} actions, {info['placed_total']} placed, "
-                f"{seconds[-1]:.1f} s"
-            )
+            seed = BENCH_SEED + 100 + rep
+            result = run_episode(env, policy, seed, {"objects": BENCH_OBJECTS}, rng, (timer,))
+            seconds.append(time.perf_counter() - timer.start)
+            actions.append(len(result.outcomes))
+            placed = sum(outcome.placed for outcome in result.outcomes)
+            log(f"  episode {rep}: {actions[-1]} actions, {placed} placed, {seconds[-1]:.1f} s")
     finally:
         env.close()
     return {"episode_s": seconds, "episode_actions": actions}
@@ -803,8 +793,6 @@ def run_bench(
         TrainingError: unknown device, or cuda without a GPU.
         BenchError: a measurement failed.
     """
-    from gsctl.training import resolve_device
-
     if repeat < 1:
         raise BenchError(f"--repeat must be at least 1, got {repeat}")
     parts = frozenset(only or BENCH_PARTS)

@@ -1,6 +1,9 @@
 """The `gsctl` command line: thin typer commands over the library.
 
-Domain errors become one readable line on stderr and exit code 1 here, and only here.
+Each command parses its options, calls one library function and prints. Options that
+several commands share are declared once below. Every user error derives from
+`gsctl.errors.GsctlError`; here, and only here, it becomes one line on stderr and exit
+code 1.
 """
 
 from __future__ import annotations
@@ -8,22 +11,51 @@ from __future__ import annotations
 import json
 import math
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict
 from datetime import datetime
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
 
+import torch
 import typer
 from rich.console import Console
 from rich.markup import escape
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from gsctl import __version__
-from gsctl.config import BACKBONES, ConfigError, preset
+from gsctl.agents.rules import describe_rules
+from gsctl.bench import bench_table, run_bench
+from gsctl.checkpoints import DEFAULT_CHECKPOINT, ship_checkpoint
+from gsctl.compare import VARIANTS, run_compare
+from gsctl.config import (
+    BACKBONES,
+    CATEGORIES,
+    EVAL_DENSITIES,
+    EXPORT_FORMATS,
+    METHODS,
+    POLICIES,
+    PRESETS,
+    checked_backbone,
+    preset,
+    training_config,
+)
 from gsctl.errors import GsctlError
+from gsctl.evaluation import PolicySpec, plan_evaluation, policy_rules, policy_spec, run_evaluation
+from gsctl.export import export_checkpoint
+from gsctl.recording import EpisodeRecorder
+from gsctl.sim.scenario_check import check_scenario, render_scenario
+from gsctl.training import (
+    EpisodeReport,
+    Trainer,
+    TrainingError,
+    TrainingInterrupted,
+    default_run_dir,
+    stored_preset,
+)
+from gsctl.visualize import write_training_curve
 
 app = typer.Typer(
     name="gsctl",
@@ -40,109 +72,59 @@ TABLE_WIDTH = 140
 console = Console(width=None if sys.stdout.isatty() else TABLE_WIDTH)
 err_console = Console(stderr=True, width=None if sys.stderr.isatty() else TABLE_WIDTH)
 
-PACKAGE_ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_CHECKPOINT = PACKAGE_ROOT / "checkpoints" / "gs-lite.pt"
-"""The shipped lite G&S policy, used when --checkpoint is not given."""
+
+def _choices(name: str, values: Sequence[str]) -> type[StrEnum]:
+    """A typer choice type over config's names (one source for the names)."""
+    return StrEnum(name, {value: value for value in values})
 
 
-class PresetName(StrEnum):
-    paper = "paper"
-    lite = "lite"
-    smoke = "smoke"
+PresetName = _choices("PresetName", PRESETS)
+Method = _choices("Method", METHODS)
+Density = _choices("Density", EVAL_DENSITIES)
+PolicyName = _choices("PolicyName", POLICIES)
+ExportFormat = _choices("ExportFormat", EXPORT_FORMATS)
 
+# --------------------------------------------------------------- options shared by commands
 
-class Method(StrEnum):
-    gs = "gs"
-    baseline = "baseline"
-
-
-class Density(StrEnum):
-    min = "min"
-    medium = "medium"
-    max = "max"
-    complicated = "complicated"
-    packed = "packed"
-
-
-class PolicyName(StrEnum):
-    learned = "learned"
-    heuristic = "heuristic"
-    random = "random"
-
-
-class ExportFormat(StrEnum):
-    torchscript = "torchscript"
-    onnx = "onnx"
-
-
-GuardOption = Annotated[
-    bool,
+CheckpointOption = Annotated[
+    Path | None, typer.Option(help="Checkpoint file (default: checkpoints/gs-lite.pt).")
+]
+PresetOption = Annotated[
+    PresetName, typer.Option("--preset", help="Preset (for evaluation: of heuristic/random).")
+]
+SeedOption = Annotated[int, typer.Option(help="Evaluation seed.")]
+OutOption = Annotated[Path | None, typer.Option(help="Output folder for the CSV files.")]
+PolicyOption = Annotated[PolicyName, typer.Option(help="Policy to evaluate.")]
+WorkersOption = Annotated[int, typer.Option(min=1, help="Parallel episode processes.")]
+LearnOption = Annotated[
+    bool, typer.Option("--learn", help="Test-time learning within each episode (VPG).")
+]
+DeviceOption = Annotated[str, typer.Option(help="auto, cpu or cuda.")]
+GuiOption = Annotated[bool, typer.Option("--gui", help="Open PyBullet's window.")]
+RulesOption = Annotated[
+    str | None,
     typer.Option(
-        "--guard/--no-guard",
-        help="Greedy policies skip an action that changed nothing until the scene changes.",
+        "--rules",
+        help="Evaluation rules: 'paper' (the paper's plain Eq. 3), 'gsctl' (every rule at its "
+        "validated value), or names with optional =value, e.g. guard,slide-margin=0.2 or "
+        "gsctl,-grasp-clearance; see `gsctl rules` (default: the checkpoint's, else 'guard').",
     ),
 ]
-"""The evaluation commands' switch for `eval.guard`."""
-
-SlideMarginOption = Annotated[
-    float | None,
-    typer.Option(
-        min=0.0,
-        help="A learned policy slides only if a slide's Q beats the best grasp's by more "
-        "than this (default: the checkpoint's; 0 is the plain argmax).",
-    ),
-]
-"""The evaluation commands' `eval.slide_margin`."""
-
-SlideAfterOption = Annotated[
-    int | None,
-    typer.Option(
-        min=0,
-        help="A learned policy takes its best slide after this many grasps in a row that "
-        "lifted nothing (default: the checkpoint's; 0: never).",
-    ),
-]
-"""The evaluation commands' `eval.slide_after_failed_grasps`."""
-
-ClearanceOption = Annotated[
-    bool | None,
-    typer.Option(
-        "--grasp-clearance/--no-grasp-clearance",
-        help="A learned policy never grasps where an open finger would land on something "
-        "(default: the checkpoint's).",
-    ),
-]
-"""The evaluation commands' `eval.grasp_clearance`."""
-AvoidFailedOption = Annotated[
-    bool | None,
-    typer.Option(
-        "--avoid-failed-grasps/--retry-failed-grasps",
-        help="A learned policy does not repeat a grasp that placed nothing until a grasp "
-        "places an object or a slide runs (default: the checkpoint's).",
-        show_default=False,
-    ),
-]
-"""The evaluation commands' `eval.avoid_failed_grasps`."""
-
-
-def checked_backbone(name: str) -> str:
-    """`name` if it is a known trunk, else ConfigError naming --backbone."""
-    if name not in BACKBONES:
-        raise ConfigError(
-            f"--backbone: unknown backbone {name!r}; expected one of {', '.join(BACKBONES)}"
-        )
-    return name
 
 
 @contextmanager
 def user_errors() -> Iterator[None]:
-    """Turn domain errors into `error: <message>` and exit code 1."""
+    """Turn gsctl's user errors into `error: <message>` and exit code 1."""
     try:
         yield
     except GsctlError as exc:
         message = escape(str(exc))
         err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
         raise typer.Exit(1) from None
+
+
+def _command_line() -> str:
+    return "gsctl " + " ".join(sys.argv[1:])
 
 
 def _stamp() -> str:
@@ -155,6 +137,10 @@ def _fmt(value: Any, digits: int = 3) -> str:
     if isinstance(value, float):
         return f"{value:.{digits}f}"
     return str(value)
+
+
+def _log(text: str) -> None:
+    console.print(text, highlight=False)
 
 
 def version_callback(value: bool) -> None:
@@ -221,7 +207,7 @@ def train(
     double_q: Annotated[
         bool, typer.Option("--double-q", help="Target network for the bootstrap term.")
     ] = False,
-    device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
+    device: DeviceOption = "auto",
     run_dir: Annotated[
         Path | None, typer.Option(help="Run folder (default runs/<method>-<preset>-<seed>-<time>).")
     ] = None,
@@ -235,80 +221,49 @@ def train(
         ),
     ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="One log line per episode.")] = False,
-    gui: Annotated[bool, typer.Option("--gui", help="Open PyBullet's window.")] = False,
+    gui: GuiOption = False,
     threads: Annotated[
         int | None,
         typer.Option(min=1, help="CPU threads for torch (1 when other jobs share the cores)."),
     ] = None,
 ) -> None:
     """Train G&S (or the supervised baseline) in the simulated work cell."""
-    from gsctl.training import (
-        Trainer,
-        TrainingError,
-        TrainingInterrupted,
-        default_run_dir,
-        stored_preset,
-    )
-
     if threads is not None:
-        import torch
-
         torch.set_num_threads(threads)
     with user_errors():
-        if preset_name is not None:
-            name = preset_name.value
-        else:
-            name = (stored_preset(run_dir) if resume and run_dir else None) or PresetName.lite.value
-        config = preset(name)
-        train_over: dict[str, Any] = {"method": method.value, "seed": seed, "device": device}
-        model_over: dict[str, Any] = {}
-        if episodes is not None:
-            train_over["episodes"] = episodes
-            train_over["epsilon_decay_episodes"] = episodes
-        if objects is not None:
-            train_over["objects"] = objects
-        if objects_max is not None:
-            low = objects if objects is not None else config.train.objects
-            if objects_max < low:
-                raise ConfigError(
-                    f"--objects-max: expected at least --objects ({low}), got {objects_max}"
-                )
-            train_over["objects_max"] = objects_max
-        if packed_fraction is not None:
-            if not 0.0 <= packed_fraction <= 1.0:
-                raise ConfigError(f"--packed-fraction: expected 0 to 1, got {packed_fraction}")
-            train_over["packed_fraction"] = packed_fraction
-        if lr is not None:
-            if not lr > 0:
-                raise ConfigError(f"--lr: expected a learning rate above 0, got {lr}")
-            train_over["lr"] = lr
-        if no_slide_rewards:
-            train_over["slide_rewards"] = False
-        if double_q:
-            train_over["double_q"] = True
-        if pretrained is not None:
-            if not pretrained.is_file():
-                raise TrainingError(f"--pretrained: file not found: {pretrained}")
-            train_over["pretrained"] = str(pretrained)
-        if init is not None:
-            train_over["init"] = str(init)
-        if backbone is not None:
-            model_over["backbone"] = checked_backbone(backbone)
-        if no_depth:
-            model_over["depth"] = False
-        config = config.with_overrides(train=train_over, model=model_over)
-        if gui:
-            config = config.with_overrides(sim={"gui": True})
         if resume and run_dir is None:
             raise TrainingError("--resume needs --run-dir DIR (the run to continue)")
         if resume and init is not None:
             raise TrainingError("--init starts a new run; it cannot be combined with --resume")
+        if preset_name is not None:
+            name = preset_name.value
+        else:
+            name = (stored_preset(run_dir) if resume and run_dir else None) or "lite"
+        config = training_config(
+            name,
+            method=method.value,
+            seed=seed,
+            device=device,
+            backbone=backbone,
+            episodes=episodes,
+            objects=objects,
+            objects_max=objects_max,
+            packed_fraction=packed_fraction,
+            lr=lr,
+            slide_rewards=not no_slide_rewards,
+            depth=not no_depth,
+            pretrained=str(pretrained) if pretrained is not None else "",
+            double_q=double_q,
+            init=str(init) if init is not None else "",
+            gui=gui,
+        )
         folder = run_dir or default_run_dir(config)
         trainer = Trainer(config, folder, resume=resume, episodes=episodes)
         total = trainer.config.train.episodes
         console.print(
             f"training {trainer.config.train.method} ({trainer.config.preset}, "
-            f"{trainer.config.model.backbone}) in {folder}: episodes {trainer.episode}..{total}"
+            f"{trainer.config.model.backbone}) in {trainer.run_dir}: "
+            f"episodes {trainer.episode}..{total}"
         )
         try:
             _train_with_progress(trainer, quiet)
@@ -318,13 +273,11 @@ def train(
                 f"gsctl train --resume --run-dir {stop.run_dir}"
             )
             raise typer.Exit(130) from None
-        console.print(f"done: {trainer.episode} episodes in {folder}")
+        console.print(f"done: {trainer.episode} episodes in {trainer.run_dir}")
 
 
-def _train_with_progress(trainer: Any, quiet: bool) -> None:
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    def line(report: Any) -> str:
+def _train_with_progress(trainer: Trainer, quiet: bool) -> None:
+    def line(report: EpisodeReport) -> str:
         row = report.row
         return (
             f"ep {report.episode}: placed {row['placed']}/{row['objects']} in {row['actions']} "
@@ -346,7 +299,7 @@ def _train_with_progress(trainer: Any, quiet: bool) -> None:
     with Progress(*columns, console=console) as progress:
         task = progress.add_task("", total=trainer.config.train.episodes, completed=trainer.episode)
 
-        def on_episode(report: Any) -> None:
+        def on_episode(report: EpisodeReport) -> None:
             progress.update(
                 task,
                 completed=report.episode + 1,
@@ -360,60 +313,6 @@ def _train_with_progress(trainer: Any, quiet: bool) -> None:
 
 
 # ----------------------------------------------------------------------- evaluation
-
-
-def _policy_spec(
-    policy: PolicyName,
-    checkpoint: Path | None,
-    preset_name: PresetName,
-    device: str,
-    gui: bool,
-    learn: bool,
-    guard: bool = True,
-    slide_margin: float | None = None,
-    slide_after: int | None = None,
-    grasp_clearance: bool | None = None,
-    avoid_failed: bool | None = None,
-) -> Any:
-    from gsctl.evaluation import PolicySpec, load_learned
-    from gsctl.results import CheckpointError
-
-    if policy is PolicyName.learned:
-        path = checkpoint or DEFAULT_CHECKPOINT
-        if not path.is_file():
-            raise CheckpointError(
-                f"--checkpoint: {path} not found"
-                + (
-                    " (no shipped policy yet; train one with gsctl train)"
-                    if checkpoint is None
-                    else ""
-                )
-            )
-        config, _ = load_learned(str(path), "cpu")
-        spec_device = "cpu" if device == "auto" else device
-    else:
-        config = preset(preset_name.value)
-        spec_device = "cpu"
-    if gui:
-        config = config.with_overrides(sim={"gui": True})
-    if learn:
-        config = config.with_overrides(eval={"learn": True})
-    config = config.with_overrides(eval={"guard": guard})
-    if slide_margin is not None:
-        config = config.with_overrides(eval={"slide_margin": slide_margin})
-    if slide_after is not None:
-        config = config.with_overrides(eval={"slide_after_failed_grasps": slide_after})
-    if grasp_clearance is not None:
-        config = config.with_overrides(eval={"grasp_clearance": grasp_clearance})
-    if avoid_failed is not None:
-        config = config.with_overrides(eval={"avoid_failed_grasps": avoid_failed})
-    return PolicySpec(
-        kind=policy.value,
-        config=config,
-        checkpoint=str(checkpoint or DEFAULT_CHECKPOINT) if policy is PolicyName.learned else "",
-        device=spec_device,
-        learn=learn,
-    )
 
 
 def _summary_table(title: str, summary: list[dict[str, Any]]) -> Table:
@@ -441,20 +340,15 @@ def _summary_table(title: str, summary: list[dict[str, Any]]) -> Table:
     return table
 
 
-def _run_evaluation(
-    spec: Any,
+def _evaluate_and_print(
+    spec: PolicySpec,
     jobs: list[Any],
     categories: list[str],
     out: Path,
     workers: int,
-    hook: Callable[..., None] | None,
     title: str,
+    recorder: EpisodeRecorder | None = None,
 ) -> None:
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    from gsctl.evaluation import evaluate, write_results
-    from gsctl.results import atomic_write_text
-
     with Progress(
         TextColumn(f"[bold]{title}"),
         BarColumn(),
@@ -464,71 +358,25 @@ def _run_evaluation(
         disable=not sys.stdout.isatty(),
     ) as progress:
         task = progress.add_task("", total=len(jobs))
-        rows = evaluate(spec, jobs, workers, hook, lambda row: progress.advance(task))
-    summary = write_results(out, rows, categories)
-    run_info = {
-        "command": "gsctl " + " ".join(sys.argv[1:]),
-        "policy": spec.kind,
-        "checkpoint": spec.checkpoint,
-        "episodes": len(jobs),
-        "seed_of_first_episode": jobs[0].seed if jobs else None,
-        # The protocol; episodes and seed are the command's, recorded above.
-        "eval": {
-            k: v for k, v in asdict(spec.config.eval).items() if k not in ("episodes", "seed")
-        },
-    }
-    atomic_write_text(out / "run.json", json.dumps(run_info, indent=2) + "\n")
-    console.print(_summary_table(f"{title} ({spec.kind})", summary))
+        summary = run_evaluation(
+            spec,
+            jobs,
+            categories,
+            out,
+            _command_line(),
+            workers if recorder is None else 1,
+            recorder,
+            lambda row: progress.advance(task),
+        )
+    if recorder is not None:
+        recorder.close()
+    console.print(_summary_table(f"{title} ({spec.kind}, rules {policy_rules(spec)})", summary))
     console.print(f"wrote {out / 'episodes.csv'} and {out / 'summary.csv'}")
-
-
-def _visual_hook(record: Path | None, heatmaps: Path | None) -> tuple[Any, Any]:
-    """An episode hook writing a video and/or Q-map pictures, and a finisher."""
-    if record is None and heatmaps is None:
-        return None, lambda: None
-    from gsctl.config import ACTION_NAMES
-    from gsctl.visualize import VideoRecorder, caption, q_grid, write_png
-
-    recorder = VideoRecorder(record) if record is not None else None
-    caption_lines: list[str] = []
-
-    def add_frame() -> None:
-        if recorder is not None:
-            recorder.add(caption(hook.env.render_frame(), caption_lines))
-
-    def hook(env, step, obs, decision, policy, reward, info) -> None:  # noqa: ANN001
-        hook.env = env
-        if recorder is not None:
-            if decision is None:
-                caption_lines[:] = [f"start: {info['objects']} objects"]
-                env.set_frame_hook(add_frame)
-            else:
-                a = decision.action
-                caption_lines[:] = [
-                    f"step {step}: {ACTION_NAMES[a.kind]} rot {a.rotation} at ({a.row}, {a.col})",
-                    f"reward {reward:.1f}  {info.get('reason', '')}",
-                ]
-            add_frame()
-        q = getattr(policy, "last_q", None)
-        if heatmaps is not None and decision is not None and q is not None:
-            a = decision.action
-            image = q_grid(q, obs["color"], (a.kind, a.rotation, a.row, a.col))
-            write_png(heatmaps / f"decision_{step:03d}.png", image)
-
-    def finish() -> None:
-        if recorder is not None:
-            if hasattr(hook, "env"):
-                hook.env.set_frame_hook(None)
-            recorder.close()
-
-    return hook, finish
 
 
 @app.command("eval")
 def eval_command(
-    checkpoint: Annotated[
-        Path | None, typer.Option(help="Checkpoint file (default: checkpoints/gs-lite.pt).")
-    ] = None,
+    checkpoint: CheckpointOption = None,
     density: Annotated[
         list[Density] | None, typer.Option(help="Clutter density (repeatable).")
     ] = None,
@@ -538,63 +386,33 @@ def eval_command(
     episodes: Annotated[
         int, typer.Option(min=1, help="Episodes per density (per file for scenarios).")
     ] = 10,
-    seed: Annotated[int, typer.Option(help="Evaluation seed.")] = 1000,
-    out: Annotated[Path | None, typer.Option(help="Output folder for the CSV files.")] = None,
-    policy: Annotated[PolicyName, typer.Option(help="Policy to evaluate.")] = PolicyName.learned,
-    preset_name: Annotated[
-        PresetName, typer.Option("--preset", help="Preset for heuristic/random policies.")
-    ] = PresetName.lite,
+    seed: SeedOption = 1000,
+    out: OutOption = None,
+    policy: PolicyOption = PolicyName.learned,
+    preset_name: PresetOption = PresetName.lite,
     record: Annotated[Path | None, typer.Option(help="MP4 video of the first episode.")] = None,
     heatmaps: Annotated[
         Path | None, typer.Option(help="Folder for one Q-map PNG per decision (first episode).")
     ] = None,
-    workers: Annotated[int, typer.Option(min=1, help="Parallel episode processes.")] = 1,
-    learn: Annotated[bool, typer.Option("--learn", help="Test-time learning.")] = False,
-    guard: GuardOption = True,
-    slide_margin: SlideMarginOption = None,
-    slide_after_failed_grasps: SlideAfterOption = None,
-    grasp_clearance: ClearanceOption = None,
-    avoid_failed_grasps: AvoidFailedOption = None,
-    device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
-    gui: Annotated[bool, typer.Option("--gui", help="Open PyBullet's window.")] = False,
+    workers: WorkersOption = 1,
+    learn: LearnOption = False,
+    rules: RulesOption = None,
+    device: DeviceOption = "auto",
+    gui: GuiOption = False,
 ) -> None:
     """Evaluate a policy greedily on clutter densities and scenario files."""
-    from gsctl.evaluation import EvaluationError, plan_jobs
-    from gsctl.scenarios import complicated_scenarios, load_scenario
-
     with user_errors():
+        if heatmaps is not None and policy.value != "learned":
+            raise GsctlError("--heatmaps: Q maps exist only for --policy learned")
         densities = [d.value for d in density or []]
         files = list(scenario or [])
-        if not densities and not files:
-            densities = ["max"]
-        for path in files:
-            load_scenario(path)
-        if heatmaps is not None and policy is not PolicyName.learned:
-            raise EvaluationError("--heatmaps: Q maps exist only for --policy learned")
-        spec = _policy_spec(
-            policy,
-            checkpoint,
-            preset_name,
-            device,
-            gui,
-            learn,
-            guard=guard,
-            slide_margin=slide_margin,
-            slide_after=slide_after_failed_grasps,
-            grasp_clearance=grasp_clearance,
-            avoid_failed=avoid_failed_grasps,
+        jobs, categories = plan_evaluation(
+            densities or ([] if files else ["max"]), files, episodes, seed
         )
-        complicated = complicated_scenarios() if "complicated" in densities else []
-        for path in complicated:
-            load_scenario(path)
-        jobs = plan_jobs(densities, files, episodes, seed, complicated)
-        categories = densities + (["scenario"] if files else [])
+        spec = policy_spec(policy.value, checkpoint, preset_name.value, device, rules, learn, gui)
         folder = out or Path("results") / f"eval-{policy.value}-{_stamp()}"
-        hook, finish = _visual_hook(record, heatmaps)
-        _run_evaluation(
-            spec, jobs, categories, folder, workers if hook is None else 1, hook, "eval"
-        )
-        finish()
+        recorder = EpisodeRecorder(record, heatmaps) if record or heatmaps else None
+        _evaluate_and_print(spec, jobs, categories, folder, workers, "eval", recorder)
 
 
 app.command("evaluate", help="Alias of `gsctl eval`.")(eval_command)
@@ -602,51 +420,34 @@ app.command("evaluate", help="Alias of `gsctl eval`.")(eval_command)
 
 @app.command("test-clutter")
 def test_clutter(
-    checkpoint: Annotated[
-        Path | None, typer.Option(help="Checkpoint file (default: checkpoints/gs-lite.pt).")
-    ] = None,
+    checkpoint: CheckpointOption = None,
     episodes: Annotated[int, typer.Option(min=1, help="Episodes per density.")] = 30,
-    seed: Annotated[int, typer.Option(help="Evaluation seed.")] = 1000,
-    out: Annotated[Path | None, typer.Option(help="Output folder for the CSV files.")] = None,
-    policy: Annotated[PolicyName, typer.Option(help="Policy to evaluate.")] = PolicyName.learned,
-    preset_name: Annotated[
-        PresetName, typer.Option("--preset", help="Preset for heuristic/random policies.")
-    ] = PresetName.lite,
-    workers: Annotated[int, typer.Option(min=1, help="Parallel episode processes.")] = 1,
-    learn: Annotated[
-        bool, typer.Option("--learn", help="Test-time learning within each episode (VPG).")
-    ] = False,
-    guard: GuardOption = True,
-    slide_margin: SlideMarginOption = None,
-    slide_after_failed_grasps: SlideAfterOption = None,
-    grasp_clearance: ClearanceOption = None,
-    avoid_failed_grasps: AvoidFailedOption = None,
-    device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
+    seed: SeedOption = 1000,
+    out: OutOption = None,
+    policy: PolicyOption = PolicyName.learned,
+    preset_name: PresetOption = PresetName.lite,
+    workers: WorkersOption = 1,
+    learn: LearnOption = False,
+    rules: RulesOption = None,
+    device: DeviceOption = "auto",
 ) -> None:
     """The paper's Table 1: min, medium, max clutter and the complicated scenarios."""
-    from gsctl.evaluation import CATEGORIES, plan_jobs
-    from gsctl.scenarios import complicated_scenarios, load_scenario
-
     with user_errors():
-        spec = _policy_spec(
-            policy,
-            checkpoint,
-            preset_name,
-            device,
-            False,
-            learn,
-            guard=guard,
-            slide_margin=slide_margin,
-            slide_after=slide_after_failed_grasps,
-            grasp_clearance=grasp_clearance,
-            avoid_failed=avoid_failed_grasps,
-        )
-        complicated = complicated_scenarios()
-        for path in complicated:
-            load_scenario(path)
-        jobs = plan_jobs(list(CATEGORIES), [], episodes, seed, complicated)
+        jobs, categories = plan_evaluation(list(CATEGORIES), [], episodes, seed)
+        spec = policy_spec(policy.value, checkpoint, preset_name.value, device, rules, learn)
         folder = out or Path("results") / f"test-clutter-{policy.value}-{_stamp()}"
-        _run_evaluation(spec, jobs, list(CATEGORIES), folder, workers, None, "test-clutter")
+        _evaluate_and_print(spec, jobs, categories, folder, workers, "test-clutter")
+
+
+@app.command("rules")
+def rules_command() -> None:
+    """List the evaluation rules, their default values and the named rule sets."""
+    table = Table(title="evaluation rules (applied in this order; docs/rules.md)")
+    for name in ("rule", "default", "what it does"):
+        table.add_column(name)
+    for name, default, summary in describe_rules():
+        table.add_row(name, default, summary)
+    console.print(table)
 
 
 # ---------------------------------------------------------------- compare / export / bench
@@ -654,12 +455,7 @@ def test_clutter(
 
 @app.command()
 def compare(
-    variants: Annotated[
-        list[str],
-        typer.Argument(
-            help="gs baseline resnet no-slide-rewards no-pretrained no-depth heuristic random"
-        ),
-    ],
+    variants: Annotated[list[str], typer.Argument(help=" ".join(VARIANTS))],
     preset_name: Annotated[PresetName, typer.Option("--preset", help="Preset.")] = PresetName.lite,
     episodes: Annotated[
         int | None, typer.Option(min=1, help="Training episodes per learned variant.")
@@ -680,55 +476,17 @@ def compare(
     no_eval: Annotated[
         bool, typer.Option("--no-eval", help="Compare the training curves only (no evaluation).")
     ] = False,
-    guard: GuardOption = True,
-    slide_margin: Annotated[
-        float,
-        typer.Option(
-            min=0.0,
-            help="Learned variants slide only if a slide's Q beats the best grasp's "
-            "by more than this (0: the plain argmax).",
-        ),
-    ] = 0.0,
-    slide_after_failed_grasps: Annotated[
-        int,
-        typer.Option(
-            min=0,
-            help="Learned variants take their best slide after this many grasps in a row "
-            "that lifted nothing (0: never).",
-        ),
-    ] = 0,
-    grasp_clearance: Annotated[
-        bool,
-        typer.Option(
-            "--grasp-clearance/--no-grasp-clearance",
-            help="Learned variants never grasp where an open finger would land on something.",
-        ),
-    ] = False,
-    avoid_failed_grasps: Annotated[
-        bool,
-        typer.Option(
-            "--avoid-failed-grasps/--retry-failed-grasps",
-            help="Learned variants do not repeat a grasp that placed nothing until a grasp "
-            "places an object or a slide runs.",
-        ),
-    ] = False,
+    rules: RulesOption = None,
 ) -> None:
     """Train and evaluate variants side by side (G&S, baseline, ResNet, ablations)."""
-    from gsctl.compare import run_compare
-
     with user_errors():
+        config = preset(preset_name.value)
+        if rules is not None:
+            config = config.with_overrides(eval={"rules": rules})
         folder = out or Path("results") / f"compare-{_stamp()}"
         table = run_compare(
             variants,
-            preset(preset_name.value).with_overrides(
-                eval={
-                    "guard": guard,
-                    "slide_margin": slide_margin,
-                    "slide_after_failed_grasps": slide_after_failed_grasps,
-                    "grasp_clearance": grasp_clearance,
-                    "avoid_failed_grasps": avoid_failed_grasps,
-                }
-            ),
+            config,
             episodes=episodes,
             eval_episodes=eval_episodes,
             seed=seed,
@@ -736,7 +494,7 @@ def compare(
             from_runs=list(from_runs or []),
             pretrained=str(pretrained) if pretrained else "",
             jobs=jobs,
-            log=lambda text: console.print(text, highlight=False),
+            log=_log,
             evaluate_variants=not no_eval,
         )
         console.print(table)
@@ -749,13 +507,9 @@ def export(
     export_format: Annotated[
         ExportFormat, typer.Option("--format", help="torchscript or onnx.")
     ] = ExportFormat.torchscript,
-    checkpoint: Annotated[
-        Path | None, typer.Option(help="Checkpoint file (default: checkpoints/gs-lite.pt).")
-    ] = None,
+    checkpoint: CheckpointOption = None,
 ) -> None:
     """Export the Q-network (all FCNs and rotations) with a JSON manifest."""
-    from gsctl.export import export_checkpoint
-
     with user_errors():
         manifest = export_checkpoint(checkpoint or DEFAULT_CHECKPOINT, export_format.value, out)
         check = json.loads(manifest.read_text())["export_check"]
@@ -783,19 +537,12 @@ def bench(
     ] = None,
 ) -> None:
     """Measure decision, training-step and simulation speed, and the optimisation ratios."""
-    from gsctl.bench import bench_table, run_bench
-
     with user_errors():
         config = preset(preset_name.value)
         if backbone is not None:
             config = config.with_overrides(model={"backbone": checked_backbone(backbone)})
         results = run_bench(
-            config,
-            device=device,
-            repeat=repeat,
-            json_path=json_path,
-            log=lambda text: console.print(text, highlight=False),
-            only=only,
+            config, device=device, repeat=repeat, json_path=json_path, log=_log, only=only
         )
         console.print(bench_table(results))
 
@@ -813,33 +560,8 @@ def curve(
     window: Annotated[int, typer.Option(min=1, help="Moving-average window, episodes.")] = 50,
 ) -> None:
     """Draw a training curve (success rate, grasp success vs episode) from episodes.csv."""
-    from gsctl.results import read_csv
-    from gsctl.training import TrainingError
-    from gsctl.visualize import line_plot, training_curves, write_png
-
     with user_errors():
-        rows: list[dict[str, Any]] = []
-        for run in runs:
-            path = run / "episodes.csv" if run.is_dir() else run
-            if not path.is_file():
-                raise TrainingError(f"{path}: no episodes.csv here")
-            part = read_csv(path)
-            if not part or "success_rate" not in part[0] or "episode" not in part[0]:
-                raise TrainingError(f"{path}: no episode rows with a success_rate column")
-            if rows and int(part[0]["episode"]) <= int(rows[-1]["episode"]):
-                raise TrainingError(
-                    f"{path}: starts at episode {part[0]['episode']}, not after episode "
-                    f"{rows[-1]['episode']} of the run before it"
-                )
-            rows += part
-        first, last = rows[0]["episode"], rows[-1]["episode"]
-        image = line_plot(
-            training_curves(rows, window),
-            f"training (episodes {first}-{last}, moving average over {window})",
-            "episode",
-            "rate",
-        )
-        write_png(out, image)
+        write_training_curve(runs, out, window)
         console.print(f"wrote {out}")
 
 
@@ -853,52 +575,11 @@ def ship(
     full: Annotated[
         bool, typer.Option("--full", help="Keep optimizer and counters, so it can be resumed.")
     ] = False,
-    slide_margin: Annotated[
-        float | None,
-        typer.Option(
-            min=0.0, help="Slide margin the shipped policy is evaluated with (default: the run's)."
-        ),
-    ] = None,
-    slide_after_failed_grasps: Annotated[
-        int | None,
-        typer.Option(
-            min=0,
-            help="Failed grasps in a row after which the shipped policy slides "
-            "(default: the run's; 0: never).",
-        ),
-    ] = None,
-    grasp_clearance: Annotated[
-        bool | None,
-        typer.Option(
-            "--grasp-clearance/--no-grasp-clearance",
-            help="The shipped policy never grasps where an open finger would land on "
-            "something (default: the run's).",
-        ),
-    ] = None,
-    avoid_failed_grasps: Annotated[
-        bool | None,
-        typer.Option(
-            "--avoid-failed-grasps/--retry-failed-grasps",
-            help="Whether the shipped policy avoids repeating a grasp that placed nothing "
-            "(default: the run's).",
-            show_default=False,
-        ),
-    ] = None,
+    rules: RulesOption = None,
 ) -> None:
     """Write a run's weights as a deployable checkpoint with its training card."""
-    from gsctl.training import ship_checkpoint
-
     with user_errors():
-        card = ship_checkpoint(
-            run,
-            out,
-            results,
-            full,
-            slide_margin,
-            slide_after_failed_grasps,
-            grasp_clearance,
-            avoid_failed_grasps,
-        )
+        card = ship_checkpoint(run, out, results, full, rules)
         console.print(f"wrote {out} and {card}")
 
 
@@ -911,8 +592,6 @@ def scenario_check(
     preset_name: Annotated[PresetName, typer.Option("--preset", help="Preset.")] = PresetName.lite,
 ) -> None:
     """Validate scenario files: format, shapes, workspace bounds, and that they settle."""
-    from gsctl.scenarios import check_scenario
-
     with user_errors():
         config = preset(preset_name.value)
         for path in files:
@@ -927,8 +606,6 @@ def scenario_show(
     preset_name: Annotated[PresetName, typer.Option("--preset", help="Preset.")] = PresetName.lite,
 ) -> None:
     """Picture of the settled scene: camera view, colour and height heightmaps."""
-    from gsctl.scenarios import render_scenario
-
     with user_errors():
         config = preset(preset_name.value)
         render_scenario(file, out, config.workspace, config.sim)

@@ -51,10 +51,24 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import torch
 from rich.table import Table
 
-from gsctl.config import Config, ConfigError
+from gsctl.agents.rules import parse_rules
+from gsctl.bench import available_cores
+from gsctl.config import CATEGORIES, Config, ConfigError
 from gsctl.errors import GsctlError
+from gsctl.evaluation import (
+    SUMMARY_COLUMNS,
+    PolicySpec,
+    evaluate,
+    plan_jobs,
+    write_results,
+)
+from gsctl.results import atomic_write_text, read_csv, write_csv
+from gsctl.scenarios import complicated_scenarios
+from gsctl.training import RUNNING_WINDOW, Trainer, TrainingInterrupted
+from gsctl.visualize import line_plot, moving_average, write_png
 
 VARIANTS: tuple[str, ...] = (
     "gs",
@@ -290,8 +304,6 @@ def match_runs(
 def _episodes_done(run_dir: Path) -> int:
     """Episodes trained: one past the last logged episode number (a warm-started run's log
     begins at the episode it started from)."""
-    from gsctl.results import read_csv
-
     path = run_dir / "episodes.csv"
     rows = read_csv(path) if path.is_file() else []
     return int(rows[-1]["episode"]) + 1 if rows else 0
@@ -339,8 +351,6 @@ def _train(
     report: Callable[[str], None],
 ) -> int:
     """Train (or continue) one variant's run; returns its episodes."""
-    from gsctl.training import RUNNING_WINDOW, Trainer, TrainingInterrupted
-
     total = config.train.episodes
     every = max(1, math.ceil(total / LOG_FRACTION))
     trainer = Trainer(config, run_dir, resume=resume, episodes=total if resume else None)
@@ -364,8 +374,6 @@ def _train(
 
 def _train_worker(args: tuple[str, Config, Path, bool, int, Any]) -> tuple[str, int]:
     """One variant's training in a spawned process; progress lines go to the queue."""
-    import torch
-
     variant, config, run_dir, resume, threads, lines = args
     torch.set_num_threads(threads)
     return variant, _train(variant, config, run_dir, resume, lines.put)
@@ -386,8 +394,6 @@ def train_variants(to_train: Sequence[Learned], jobs: int, log: Callable[[str], 
             _train(item.variant, item.config, item.run_dir, resume[item.variant], log)
         return
     workers = min(jobs, len(to_train))
-    from gsctl.bench import available_cores
-
     threads = max(1, available_cores() // workers)
     context = multiprocessing.get_context("spawn")
     with context.Manager() as manager, context.Pool(workers) as pool:
@@ -416,8 +422,6 @@ def _number(value: Any) -> float:
 
 def curve_rows(variant: str, episodes: Sequence[Mapping[str, Any]], window: int) -> list[dict]:
     """curves.csv rows of one run from its episodes.csv rows (moving averages and raw values)."""
-    from gsctl.visualize import moving_average
-
     success = [_number(r["success_rate"]) for r in episodes]
     grasp = [_number(r["grasp_success"]) for r in episodes]
     success_ma, grasp_ma = moving_average(success, window), moving_average(grasp, window)
@@ -436,9 +440,6 @@ def curve_rows(variant: str, episodes: Sequence[Mapping[str, Any]], window: int)
 
 def write_curves(out: Path, learned: Sequence[Learned]) -> list[dict]:
     """curves.csv and curves.png from the runs' episodes.csv files."""
-    from gsctl.results import read_csv, write_csv
-    from gsctl.visualize import line_plot, write_png
-
     rows: list[dict] = []
     series: dict[str, tuple[list[float], list[float]]] = {}
     for item in learned:
@@ -561,7 +562,7 @@ def run_compare(
         pretrained: ImageNet state dict for PRETRAINED_VARIANTS ('' for none).
         jobs: variants trained (and evaluation processes run) in parallel.
         log: receives progress lines.
-        categories: evaluation categories (default gsctl.evaluation.CATEGORIES).
+        categories: evaluation categories (default gsctl.config.CATEGORIES).
         evaluate_variants: False compares training only: no evaluation, no table.csv,
             and the floors (which do not train) are left out.
 
@@ -572,9 +573,6 @@ def run_compare(
     Raises:
         CompareError: bad variants or --from folders (see `check_variants`, `match_runs`).
     """
-    from gsctl.evaluation import CATEGORIES, PolicySpec, evaluate, plan_jobs, write_results
-    from gsctl.results import atomic_write_text, write_csv
-
     names = check_variants(variants, pretrained)
     if not evaluate_variants and all(v in FLOORS for v in names):
         raise CompareError("--no-eval compares training curves: name at least one learned variant")
@@ -608,6 +606,7 @@ def run_compare(
     training = training_rows(curves, {item.variant: item.run_dir for item in learned})
     write_csv(out / "training.csv", TRAINING_COLUMNS, training)
     eval_seed = config.eval.seed + seed
+    rules = parse_rules(config.eval.rules, "--rules").spec
     settings = {
         "variants": names,
         "preset": config.preset,
@@ -615,13 +614,7 @@ def run_compare(
         "eval_seed": eval_seed if evaluate_variants else None,
         "episodes": episodes if episodes is not None else config.train.episodes,
         "eval_episodes": eval_episodes if evaluate_variants else 0,
-        "guard": config.eval.guard if evaluate_variants else None,
-        "slide_margin": config.eval.slide_margin if evaluate_variants else None,
-        "slide_after_failed_grasps": (
-            config.eval.slide_after_failed_grasps if evaluate_variants else None
-        ),
-        "grasp_clearance": config.eval.grasp_clearance if evaluate_variants else None,
-        "avoid_failed_grasps": config.eval.avoid_failed_grasps if evaluate_variants else None,
+        "rules": rules if evaluate_variants else None,
         "categories": chosen if evaluate_variants else [],
         "pretrained": pretrained,
         "runs": {item.variant: str(item.run_dir) for item in learned},
@@ -636,8 +629,6 @@ def run_compare(
 
     complicated: list[Path] = []
     if "complicated" in chosen:
-        from gsctl.scenarios import complicated_scenarios
-
         complicated = complicated_scenarios()
     episode_jobs = plan_jobs(chosen, [], eval_episodes, eval_seed, complicated)
     by_variant = {item.variant: item for item in learned}
@@ -650,14 +641,7 @@ def run_compare(
         else:
             checkpoint = item.run_dir / "checkpoints" / "latest.pt"
             # The evaluation protocol is the compare's, whatever the run stored.
-            protocol = {
-                "guard": config.eval.guard,
-                "guard_radius_m": config.eval.guard_radius_m,
-                "slide_margin": config.eval.slide_margin,
-                "slide_after_failed_grasps": config.eval.slide_after_failed_grasps,
-                "grasp_clearance": config.eval.grasp_clearance,
-                "avoid_failed_grasps": config.eval.avoid_failed_grasps,
-            }
+            protocol = {"rules": rules}
             spec = PolicySpec(
                 kind="learned",
                 config=item.config.with_overrides(eval=protocol),
@@ -678,8 +662,6 @@ def run_compare(
                     "run": str(item.run_dir) if item is not None else "",
                 }
             )
-
-    from gsctl.evaluation import SUMMARY_COLUMNS
 
     write_csv(out / "table.csv", ("variant", *SUMMARY_COLUMNS, *TABLE_EXTRA), table_rows)
     atomic_write_text(out / "compare.json", json.dumps(settings, indent=2) + "\n")

@@ -20,6 +20,7 @@ import dataclasses
 import json
 import math
 from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
 from typing import Any
 
 from gsctl.errors import GsctlError
@@ -33,7 +34,26 @@ DENSITIES: dict[str, tuple[int, int]] = {"min": (6, 10), "medium": (15, 20), "ma
 PACKED = "packed"
 """Scene kind of a random packed grid that the jaws cannot enter (gsctl.scenarios.packed_layout)."""
 
+COMPLICATED = "complicated"
+"""Evaluation category of the hand-designed locking scenarios (scenarios/complicated/)."""
+
+EVAL_DENSITIES: tuple[str, ...] = (*DENSITIES, COMPLICATED, PACKED)
+"""What `gsctl eval --density` accepts."""
+
+CATEGORIES: tuple[str, ...] = (*DENSITIES, COMPLICATED)
+"""The categories of the paper's Table 1, in its order (`gsctl test-clutter`)."""
+
 PRESETS: tuple[str, ...] = ("paper", "lite", "smoke")
+"""Configuration presets (`preset`)."""
+
+METHODS: tuple[str, ...] = ("gs", "baseline")
+"""Learners: G&S deep Q-learning and the paper's supervised baseline."""
+
+POLICIES: tuple[str, ...] = ("learned", "heuristic", "random")
+"""Policies an evaluation can run."""
+
+EXPORT_FORMATS: tuple[str, ...] = ("torchscript", "onnx")
+"""Formats `gsctl export` writes."""
 
 BACKBONES: tuple[str, ...] = ("densenet121", "resnet101", "dense_lite", "res_lite")
 """Trunk architectures `model.backbone` can name."""
@@ -336,24 +356,39 @@ class EvalConfig:
     """Test-time learning (VPG learns at test time)."""
     learn_lr: float = 1e-4
     """Learning rate for test-time learning."""
-    guard: bool = True
-    """Greedy policies (learned and heuristic) do not repeat an action that changed nothing
-    while the scene stays unchanged (gsctl.agents.policy.NullActionGuard)."""
-    guard_radius_m: float = 0.02
-    """Around such an action, positions of the same kind and rotation closer than this are
-    ruled out too, metres (about one finger width)."""
-    slide_margin: float = 0.0
-    """A greedy learned policy slides only when the best slide's Q value beats the best
-    grasp's by more than this (Q units); 0 is the plain argmax of Eq. 3."""
-    slide_after_failed_grasps: int = 0
-    """After this many grasps in a row that lifted nothing, a greedy learned policy takes
-    its best slide, whatever the grasp values; 0 never forces a slide (Eq. 3)."""
-    grasp_clearance: bool = False
-    """A greedy learned policy never grasps where an open finger would land on something
-    (gsctl.agents.clearance.open_jaw_clearance); off, any grasp may be chosen."""
-    avoid_failed_grasps: bool = False
-    """A greedy learned policy does not repeat a grasp that placed nothing (same jaw pose,
-    within `guard_radius_m`) until a grasp places an object or a slide runs."""
+    rules: str = "guard"
+    """Evaluation rules of the greedy policies, a spec of gsctl.agents.rules
+    (docs/rules.md): "paper" is the paper's plain Eq. 3, "gsctl" every rule at its
+    validated value."""
+
+
+LEGACY_RULE_FIELDS: tuple[str, ...] = (
+    "guard",
+    "guard_radius_m",
+    "slide_margin",
+    "slide_after_failed_grasps",
+    "grasp_clearance",
+    "avoid_failed_grasps",
+)
+"""`eval` fields of gsctl 0.1 configs that `eval.rules` replaces (read and converted)."""
+
+
+def legacy_rules(section: dict[str, Any]) -> str:
+    """The `eval.rules` spec equivalent to a gsctl 0.1 `eval` section's separate fields
+    (missing fields take their 0.1 defaults: guard on, radius 0.02 m, nothing else)."""
+    radius = section.get("guard_radius_m", 0.02)
+    items = []
+    if section.get("guard", True):
+        items.append(f"guard={radius:g}")
+    if section.get("grasp_clearance", False):
+        items.append("grasp-clearance")
+    if section.get("avoid_failed_grasps", False):
+        items.append(f"avoid-failed-grasps={radius:g}")
+    if section.get("slide_after_failed_grasps", 0):
+        items.append(f"slide-after-failed-grasps={int(section['slide_after_failed_grasps'])}")
+    if section.get("slide_margin", 0.0):
+        items.append(f"slide-margin={float(section['slide_margin']):g}")
+    return ",".join(items) or "paper"
 
 
 @dataclass(frozen=True)
@@ -389,12 +424,17 @@ class Config:
 
         A config saved before `sim.planning_checks` existed used `sim.planning_time` as the
         search's time limit; it now is a safety cap only, so such a config gets the current
-        default cap (and the default check budget), not its old limit.
+        default cap (and the default check budget), not its old limit. A config of gsctl
+        0.1 with separate evaluation-rule fields gets the equivalent `eval.rules`.
         """
         sim = data.get("sim") if isinstance(data, dict) else None
         if isinstance(sim, dict) and "planning_checks" not in sim:
             sim = {**sim, "planning_time": SimConfig().planning_time}
             data = {**data, "sim": sim}
+        section = data.get("eval") if isinstance(data, dict) else None
+        if isinstance(section, dict) and any(k in section for k in LEGACY_RULE_FIELDS):
+            kept = {k: v for k, v in section.items() if k not in LEGACY_RULE_FIELDS}
+            data = {**data, "eval": {**kept, "rules": legacy_rules(section)}}
         return _build(Config, data, source)
 
     def with_overrides(self, **sections: dict[str, Any]) -> Config:
@@ -534,3 +574,82 @@ def rotation_yaw_deg(index: int, rotations: int) -> float:
 def rotation_yaw_rad(index: int, rotations: int) -> float:
     """World yaw of rotation `index`, radians."""
     return math.radians(rotation_yaw_deg(index, rotations))
+
+
+def checked_backbone(name: str) -> str:
+    """`name` if it is a known trunk, else ConfigError naming --backbone."""
+    if name not in BACKBONES:
+        raise ConfigError(
+            f"--backbone: unknown backbone {name!r}; expected one of {', '.join(BACKBONES)}"
+        )
+    return name
+
+
+def training_config(
+    preset_name: str,
+    *,
+    method: str = "gs",
+    seed: int = 0,
+    device: str = "auto",
+    backbone: str | None = None,
+    episodes: int | None = None,
+    objects: int | None = None,
+    objects_max: int | None = None,
+    packed_fraction: float | None = None,
+    lr: float | None = None,
+    slide_rewards: bool = True,
+    depth: bool = True,
+    pretrained: str = "",
+    double_q: bool = False,
+    init: str = "",
+    gui: bool = False,
+) -> Config:
+    """The configuration `gsctl train` runs: the preset with the command's options.
+
+    An option left at None keeps the preset's value; `episodes` also sets the epsilon
+    decay to the whole run.
+
+    Raises:
+        ConfigError: a value outside its range, named by its option.
+    """
+    config = preset(preset_name)
+    if method not in METHODS:
+        raise ConfigError(f"--method: unknown method {method!r}; expected {' or '.join(METHODS)}")
+    train: dict[str, Any] = {"method": method, "seed": seed, "device": device}
+    model: dict[str, Any] = {}
+    if episodes is not None:
+        train["episodes"] = episodes
+        train["epsilon_decay_episodes"] = episodes
+    if objects is not None:
+        train["objects"] = objects
+    if objects_max is not None:
+        low = objects if objects is not None else config.train.objects
+        if objects_max < low:
+            raise ConfigError(
+                f"--objects-max: expected at least --objects ({low}), got {objects_max}"
+            )
+        train["objects_max"] = objects_max
+    if packed_fraction is not None:
+        if not 0.0 <= packed_fraction <= 1.0:
+            raise ConfigError(f"--packed-fraction: expected 0 to 1, got {packed_fraction}")
+        train["packed_fraction"] = packed_fraction
+    if lr is not None:
+        if not lr > 0:
+            raise ConfigError(f"--lr: expected a learning rate above 0, got {lr}")
+        train["lr"] = lr
+    if not slide_rewards:
+        train["slide_rewards"] = False
+    if double_q:
+        train["double_q"] = True
+    if pretrained:
+        if not Path(pretrained).is_file():
+            raise ConfigError(f"--pretrained: file not found: {pretrained}")
+        train["pretrained"] = pretrained
+    if init:
+        train["init"] = init
+    if backbone is not None:
+        model["backbone"] = checked_backbone(backbone)
+    if not depth:
+        model["depth"] = False
+    config = config.with_overrides(train=train, model=model)
+    return config.with_overrides(sim={"gui": True}) if gui else config

@@ -1,49 +1,53 @@
-"""Greedy evaluation episodes and their metrics (the paper's Table 1 and VPG's measures).
+"""Greedy evaluation: the episodes of a protocol, their rows, and the summaries.
 
-Metrics, one definition each (README, "Metrics"):
-    success_rate      placed / actions, per episode (the paper's success rate);
-    grasp_success     grasp_successes / grasps, per episode, where a grasp succeeds
-                      when the jaw beam is broken after the lift (the object was
-                      picked up, whether or not it reached the basket); undefined
-                      (empty) for an episode without grasps;
-    completed         1 when every object of the episode was placed;
-    action_efficiency objects / actions, for completed episodes only (VPG).
-A summary row averages each metric over the episodes where it is defined and
-gives a 95% confidence half-width (1.96 standard errors) beside it.
+Metrics (docs/formats.md has one definition each; gsctl.rollout.episode_metrics computes
+them): success rate, grasp success, completion and action efficiency per episode; a
+summary row averages each over the episodes where it is defined, with a 95% confidence
+half-width (1.96 standard errors) beside it.
 
 Reproducibility: episode i of category c under seed s always gets the same scene
 and the same policy random stream, whichever policy runs and however many worker
-processes share the work (`episode_seed`).
+processes share the work (`gsctl.rollout.episode_seed`).
+
+Every row carries the evaluation rules that acted (`rules`), so a figure is never
+separated from them.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import multiprocessing
-import time
-import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
-from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
-from gsctl.actions import GRASP
-from gsctl.agents.clearance import mask_blocked_grasps, open_jaw_clearance
-from gsctl.agents.policy import (
-    Decision,
-    GuardedPolicy,
-    NullActionGuard,
-    best_slide,
-    failed_grasp_memory,
-    greedy_with_margin,
-    guard_for,
+from gsctl.agents.factory import build_learner_for
+from gsctl.agents.greedy import GreedyQPolicy
+from gsctl.agents.heuristic import HeuristicPolicy, RandomPolicy
+from gsctl.agents.policy import Decision, Observation, Policy, epsilon_greedy
+from gsctl.agents.replay import Transition
+from gsctl.agents.rules import PAPER, parse_rules
+from gsctl.checkpoints import DEFAULT_CHECKPOINT, CheckpointError, load_learned
+from gsctl.config import (
+    COMPLICATED,
+    DENSITIES,
+    EVAL_DENSITIES,
+    PACKED,
+    POLICIES,
+    Config,
+    preset,
 )
-from gsctl.config import DENSITIES, PACKED, Config, ConfigError
 from gsctl.errors import GsctlError
-from gsctl.results import write_csv
+from gsctl.model.qnet import QNetwork
+from gsctl.results import write_csv, write_run_json
+from gsctl.rollout import EpisodeHook, Step, episode_metrics, episode_seed, run_episode
+from gsctl.scenarios import complicated_scenarios, load_scenario
+from gsctl.sim.env import GraspSlideEnv
 
 EPISODE_COLUMNS: tuple[str, ...] = (
     "category",
@@ -65,8 +69,9 @@ EPISODE_COLUMNS: tuple[str, ...] = (
     "removed",
     "policy",
     "end",
+    "rules",
 )
-"""episodes.csv columns: the DESIGN.md contract first, then additions."""
+"""episodes.csv columns: the original contract first, then additions (docs/formats.md)."""
 
 SUMMARY_COLUMNS: tuple[str, ...] = (
     "category",
@@ -81,11 +86,10 @@ SUMMARY_COLUMNS: tuple[str, ...] = (
     "action_efficiency_ci95",
     "actions_mean",
     "wall_s_mean",
+    "rules",
 )
-"""summary.csv columns: the DESIGN.md contract first, then additions."""
+"""summary.csv columns: the original contract first, then additions (docs/formats.md)."""
 
-POLICIES: tuple[str, ...] = ("learned", "heuristic", "random")
-CATEGORIES: tuple[str, ...] = ("min", "medium", "max", "complicated")
 Z95 = 1.96
 """Normal quantile of a two-sided 95% confidence interval."""
 
@@ -106,51 +110,6 @@ class EpisodeJob:
     """Episode index within the category."""
     seed: int
     """Seed of the scene and of the policy's random stream."""
-
-
-def episode_seed(seed: int, category: str, episode: int) -> int:
-    """A 32-bit seed for episode `episode` of `category`, independent of policy and workers."""
-    key = zlib.crc32(category.encode("utf-8"))
-    return int(np.random.SeedSequence([seed, key, episode]).generate_state(1)[0])
-
-
-def episode_metrics(
-    objects: int,
-    outcomes: Sequence[Any],
-) -> dict[str, Any]:
-    """Per-episode counts and metrics from its list of outcomes.
-
-    Args:
-        objects: objects in the scene at the start of the episode.
-        outcomes: one `gsctl.actions.Outcome` (or an object with the same fields) per action.
-
-    Returns:
-        Dict with placed, actions, grasps, grasp_successes, slides, slide_changes,
-        completed, success_rate, grasp_success (NaN without grasps) and
-        action_efficiency (NaN unless completed).
-    """
-    from gsctl.actions import GRASP
-
-    actions = len(outcomes)
-    placed = sum(1 for o in outcomes if o.placed)
-    grasps = sum(1 for o in outcomes if o.kind == GRASP)
-    grasp_successes = sum(1 for o in outcomes if o.kind == GRASP and o.grasped)
-    slides = actions - grasps
-    slide_changes = sum(1 for o in outcomes if o.kind != GRASP and o.changed)
-    completed = objects > 0 and placed >= objects
-    return {
-        "objects": objects,
-        "placed": placed,
-        "actions": actions,
-        "grasps": grasps,
-        "grasp_successes": grasp_successes,
-        "slides": slides,
-        "slide_changes": slide_changes,
-        "completed": completed,
-        "success_rate": placed / actions if actions else 0.0,
-        "grasp_success": grasp_successes / grasps if grasps else math.nan,
-        "action_efficiency": objects / actions if completed and actions else math.nan,
-    }
 
 
 def _mean_ci(values: Sequence[float]) -> tuple[float, float]:
@@ -189,6 +148,7 @@ def summarize(rows: Sequence[dict[str, Any]], categories: Sequence[str]) -> list
                 "action_efficiency_ci95": eff_ci,
                 "actions_mean": float(np.mean([r["actions"] for r in mine])),
                 "wall_s_mean": float(np.mean([r["wall_s"] for r in mine])),
+                "rules": mine[0].get("rules", ""),
             }
         )
     return summary
@@ -209,26 +169,50 @@ def plan_jobs(
     """
     jobs: list[EpisodeJob] = []
     for density in densities:
-        if density == "complicated":
+        if density == COMPLICATED:
             files = list(complicated_files or [])
             if not files:
                 raise EvaluationError("--density complicated: no scenario files found")
             for i in range(max(episodes, len(files))):
                 path = files[i % len(files)]
-                jobs.append(EpisodeJob("complicated", str(path), i, episode_seed(seed, density, i)))
+                jobs.append(EpisodeJob(COMPLICATED, str(path), i, episode_seed(seed, density, i)))
         elif density in DENSITIES or density == PACKED:
             for i in range(episodes):
                 jobs.append(EpisodeJob(density, "", i, episode_seed(seed, density, i)))
         else:
             raise EvaluationError(
                 f"--density: unknown density {density!r}; expected one of "
-                f"{', '.join((*DENSITIES, 'complicated', PACKED))}"
+                f"{', '.join(EVAL_DENSITIES)}"
             )
     for path in scenarios:
         name = f"scenario:{Path(path).stem}"
         for i in range(episodes):
             jobs.append(EpisodeJob("scenario", str(path), i, episode_seed(seed, name, i)))
     return jobs
+
+
+def plan_evaluation(
+    densities: Sequence[str], scenarios: Sequence[Path], episodes: int, seed: int
+) -> tuple[list[EpisodeJob], list[str]]:
+    """The episodes and summary categories of an evaluation of densities and files.
+
+    Every scenario file (given, or of the `complicated` category) is validated first, so a
+    bad file stops the evaluation before any episode runs.
+
+    Returns:
+        The jobs (`plan_jobs`) and the categories of the summary, in order.
+
+    Raises:
+        ScenarioError: a scenario file that does not load.
+        EvaluationError: an unknown density.
+    """
+    for path in scenarios:
+        load_scenario(path)
+    complicated = complicated_scenarios() if COMPLICATED in densities else []
+    for path in complicated:
+        load_scenario(path)
+    jobs = plan_jobs(densities, scenarios, episodes, seed, complicated)
+    return jobs, [*densities, *(["scenario"] if scenarios else [])]
 
 
 def reset_options(job: EpisodeJob) -> dict[str, Any]:
@@ -254,84 +238,88 @@ class PolicySpec:
     """Test-time learning for 'learned'."""
 
 
-class GreedyQPolicy(GuardedPolicy):
-    """Acts at the argmax of a Q-network's 3 x R maps (Eq. 3, with `slide_margin`, see
-    gsctl.agents.policy.greedy_with_margin), skipping what `guard` rules out; after
-    `slide_after_failed_grasps` grasps in a row that lifted nothing (0: never) it takes
-    its best slide instead. With `clearance` (heightmap -> (R, H, W) bool, such as
-    gsctl.agents.clearance.open_jaw_clearance) it never grasps where the open fingers
-    would land on something; with a `failed` memory (a NullActionGuard of the grasps that
-    placed nothing, cleared when a grasp places an object or a slide runs) it does not
-    repeat those grasps. Keeps the last maps (unmasked) for pictures."""
+def policy_spec(
+    policy: str,
+    checkpoint: Path | None,
+    preset_name: str,
+    device: str = "auto",
+    rules: str | None = None,
+    learn: bool = False,
+    gui: bool = False,
+) -> PolicySpec:
+    """The PolicySpec an evaluation command asks for.
 
-    def __init__(
-        self,
-        qnet: Any,
-        guard: Any = None,
-        slide_margin: float = 0.0,
-        slide_after_failed_grasps: int = 0,
-        clearance: Callable[[np.ndarray], np.ndarray] | None = None,
-        failed: NullActionGuard | None = None,
-    ) -> None:
-        self.qnet = qnet
-        self.clearance = clearance
-        self.guard = guard
-        self.slide_margin = slide_margin
-        self.slide_after_failed_grasps = slide_after_failed_grasps
-        self.failed = failed
-        self.failed_grasps = 0
-        self.last_q: np.ndarray | None = None
+    Args:
+        policy: one of POLICIES.
+        checkpoint: the learned policy's file (None: the shipped one).
+        preset_name: the preset of the heuristic and random policies (a learned policy
+            runs in its checkpoint's configuration).
+        device: torch device of a learned policy ('auto' evaluates on the CPU).
+        rules: evaluation rules (a gsctl.agents.rules spec); None keeps the checkpoint's
+            (learned) or the preset's (heuristic, random).
+        learn: test-time learning.
+        gui: open PyBullet's window.
 
-    def start_episode(self) -> None:
-        """A new scene: the guard and the failed-grasp memory forget, the count restarts."""
-        super().start_episode()
-        if self.failed is not None:
-            self.failed.reset()
-        self.failed_grasps = 0
-
-    def record_outcome(
-        self, action: Any, changed: bool, grasped: bool = False, placed: bool = False
-    ) -> None:
-        """Tell the guard; count grasps in a row that lifted nothing, remember grasps that
-        placed nothing."""
-        super().record_outcome(action, changed, grasped, placed)
-        is_grasp = action.kind == GRASP
-        self.failed_grasps = self.failed_grasps + 1 if is_grasp and not grasped else 0
-        if self.failed is not None:
-            # The memory's "changed" is what ends a streak of failed grasps.
-            self.failed.record(action, changed=not (is_grasp and not placed))
-
-    def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator) -> Any:
-        """Greedy decision for one observation."""
-        q = self.qnet.q_maps(obs["color"], obs["height"])
-        self.last_q = q
-        allowed = q if self.guard is None else self.guard.mask(q)
-        if self.clearance is not None:
-            allowed = mask_blocked_grasps(allowed, self.clearance(obs["height"]))
-        if self.failed is not None:
-            allowed = self.failed.mask(allowed)
-        limit = self.slide_after_failed_grasps
-        slide = best_slide(allowed) if 0 < limit <= self.failed_grasps else None
-        action, value = slide or greedy_with_margin(allowed, self.slide_margin)
-        return Decision(action, value, False)
+    Raises:
+        CheckpointError: the checkpoint is missing or unusable.
+        ConfigError: unknown preset or bad rules.
+        EvaluationError: unknown policy.
+    """
+    if policy not in POLICIES:
+        raise EvaluationError(f"--policy: unknown policy {policy!r}; expected one of {POLICIES}")
+    path = ""
+    if policy == "learned":
+        chosen = checkpoint or DEFAULT_CHECKPOINT
+        if not Path(chosen).is_file():
+            hint = (
+                " (no shipped policy yet; train one with gsctl train)" if checkpoint is None else ""
+            )
+            raise CheckpointError(f"--checkpoint: {chosen} not found{hint}")
+        config, _ = load_learned(chosen, "cpu")
+        path = str(chosen)
+        device = "cpu" if device == "auto" else device
+    else:
+        config = preset(preset_name)
+        device = "cpu"
+    overrides: dict[str, Any] = {"learn": learn}
+    if rules is not None:
+        overrides["rules"] = parse_rules(rules).spec
+    config = config.with_overrides(eval=overrides)
+    if gui:
+        config = config.with_overrides(sim={"gui": True})
+    return PolicySpec(kind=policy, config=config, checkpoint=path, device=device, learn=learn)
 
 
-class TestTimeLearner:
+def policy_rules(spec: PolicySpec) -> str:
+    """The canonical spec of the evaluation rules that act for `spec` (docs/rules.md).
+
+    A learned policy applies all of `config.eval.rules`, the heuristic those that apply
+    to candidate lists (the guard); the random policy and test-time learning none.
+
+    Raises:
+        ConfigError: `config.eval.rules` does not parse.
+    """
+    rules = parse_rules(spec.config.eval.rules, "eval.rules")
+    if spec.kind == "learned" and not spec.learn:
+        return rules.spec
+    if spec.kind == "heuristic":
+        return rules.only_candidates().spec
+    return PAPER
+
+
+class TestTimeLearner(EpisodeHook):
     """Greedy policy that keeps learning during evaluation, as VPG does at test time.
 
     Every episode starts from the checkpoint's weights (so episodes stay independent
     and reproducible whatever the worker count); within an episode each action is
-    followed by one learner update at `config.eval.learn_lr`, so an action that
-    changed nothing loses value and is not repeated forever from the same state.
+    followed by one learner update at `config.eval.learn_lr` (its `on_step`, as the
+    episode's hook), so an action that changed nothing loses value and is not repeated
+    forever from the same state. It acts by the plain Eq. 3: no evaluation rule.
     """
 
-    def __init__(self, config: Config, qnet: Any, device: str) -> None:
-        import copy
+    __test__ = False  # not a pytest class, whatever its name
 
-        import torch
-
-        from gsctl.training import build_learner_for
-
+    def __init__(self, config: Config, qnet: QNetwork, device: str) -> None:
         self.config = config.with_overrides(train={"lr": config.eval.learn_lr})
         self.initial = copy.deepcopy(qnet.state_dict())
         self.device = torch.device(device)
@@ -340,188 +328,98 @@ class TestTimeLearner:
 
     def start_episode(self) -> None:
         """Back to the checkpoint's weights, fresh optimizer and empty replay memory."""
-
-        from gsctl.training import build_learner_for
-
         self.learner.qnet.load_state_dict(self.initial)
         self.learner = build_learner_for(self.config, self.learner.qnet, self.device)
 
-    def act(self, obs: dict[str, np.ndarray], rng: np.random.Generator) -> Any:
+    def act(self, obs: Observation, rng: np.random.Generator) -> Decision:
         """Greedy decision (epsilon 0) on the current weights."""
-        from gsctl.agents.policy import epsilon_greedy
-
         self.last_q = self.learner.q_maps(obs)
         return epsilon_greedy(self.last_q, 0.0, rng)
 
-    def observe(
-        self, obs: dict[str, np.ndarray], decision: Any, reward: float, next_obs: Any, done: bool
-    ) -> None:
-        """One learner update on the transition just made."""
-        from gsctl.agents.replay import Transition
+    def record_outcome(self, action: Any, outcome: Any) -> None:
+        """Outcomes reach the weights through the update in `on_step`."""
 
+    def on_step(self, env: GraspSlideEnv, policy: Policy, step: Step) -> None:
+        """One learner update on the transition just made."""
         self.learner.update(
             Transition(
-                obs["color"],
-                obs["height"],
-                decision.action,
-                reward,
-                next_obs["color"],
-                next_obs["height"],
-                done,
+                step.obs["color"],
+                step.obs["height"],
+                step.decision.action,
+                step.reward,
+                step.next_obs["color"],
+                step.next_obs["height"],
+                step.terminated,
             )  # fmt: skip
         )
 
 
-def checkpoint_config(data: dict[str, Any], checkpoint: str | Path) -> Config:
-    """The Config stored in a loaded checkpoint (fields added since it was saved take their
-    defaults); a config that does not parse raises CheckpointError naming the file."""
-    from gsctl.results import CheckpointError
-
-    try:
-        return Config.from_dict(data["config"], source=f"{checkpoint}: config")
-    except ConfigError as exc:
-        raise CheckpointError(str(exc)) from None
-
-
-def load_learned(checkpoint: str, device: str = "cpu") -> tuple[Config, Any]:
-    """Config and Q-network of a checkpoint, weights loaded, in eval mode."""
-    import torch
-
-    from gsctl.model.qnet import QNetwork
-    from gsctl.results import CheckpointError, load_checkpoint
-
-    data = load_checkpoint(Path(checkpoint), map_location=device)
-    config = checkpoint_config(data, checkpoint)
-    qnet = QNetwork(config.model, config.workspace.pixels)
-    try:
-        qnet.load_state_dict(data["model"])
-    except RuntimeError as exc:
-        first = str(exc).strip().splitlines()[0]
-        raise CheckpointError(
-            f"{checkpoint}: weights do not match the network its config describes ({first})"
-        ) from None
-    qnet.to(torch.device(device)).eval()
-    return config, qnet
-
-
-def clearance_for(config: Config) -> Callable[[np.ndarray], np.ndarray] | None:
-    """The open-jaw clearance test `config.eval.grasp_clearance` asks for (None when off)."""
-    if not config.eval.grasp_clearance:
-        return None
-    return partial(
-        open_jaw_clearance,
-        rotations=config.model.rotations,
-        pixel_size=config.workspace.pixel_size,
-        sim=config.sim,
-    )
-
-
-def build_policy(spec: PolicySpec) -> Any:
-    """The policy object of a spec (loads the checkpoint for 'learned')."""
-    from gsctl.agents.heuristic import HeuristicPolicy, RandomPolicy
-
+def build_policy(spec: PolicySpec) -> tuple[Policy, list[EpisodeHook]]:
+    """The policy of a spec (loads the checkpoint for 'learned') and the hooks it needs
+    on every episode (test-time learning updates through one)."""
+    rules = parse_rules(spec.config.eval.rules, "eval.rules")
     if spec.kind == "heuristic":
-        return HeuristicPolicy(spec.config, guard_for(spec.config))
+        return HeuristicPolicy(spec.config, rules.build(spec.config, candidates=True)), []
     if spec.kind == "random":
-        return RandomPolicy(spec.config)
+        return RandomPolicy(spec.config), []
     if spec.kind == "learned":
         config, qnet = load_learned(spec.checkpoint, spec.device)
         config = config.with_overrides(eval=asdict(spec.config.eval))
         if spec.learn:
-            return TestTimeLearner(config, qnet, spec.device)
-        return GreedyQPolicy(
-            qnet,
-            guard_for(config),
-            config.eval.slide_margin,
-            config.eval.slide_after_failed_grasps,
-            clearance=clearance_for(config),
-            failed=failed_grasp_memory(config),
-        )
+            learner = TestTimeLearner(config, qnet, spec.device)
+            return learner, [learner]
+        return GreedyQPolicy(qnet, rules.build(config)), []
     raise EvaluationError(f"--policy: unknown policy {spec.kind!r}; expected one of {POLICIES}")
 
 
-EpisodeHook = Callable[[Any, int, dict[str, np.ndarray], Any, Any, float, dict[str, Any]], None]
-"""Called after reset (step 0, decision None) and after each action:
-(env, step, obs before the action, decision, policy, reward, info)."""
-
-
-def run_episode(
-    env: Any,
-    policy: Any,
+def evaluate_episode(
+    env: GraspSlideEnv,
+    policy: Policy,
     job: EpisodeJob,
     policy_name: str,
-    hook: EpisodeHook | None = None,
+    rules: str,
+    hooks: Sequence[EpisodeHook] = (),
 ) -> dict[str, Any]:
-    """Run one greedy episode and return its episodes.csv row."""
-    from gsctl.actions import Outcome
-
-    start = time.perf_counter()
+    """Run one greedy episode of `job` and return its episodes.csv row."""
     rng = np.random.default_rng(job.seed)
-    obs, info = env.reset(seed=job.seed, options=reset_options(job))
-    objects = int(info["objects"])
-    if hasattr(policy, "start_episode"):
-        policy.start_episode()
-    if hook is not None:
-        hook(env, 0, obs, None, policy, 0.0, info)
-    outcomes: list[Outcome] = []
-    end = "terminated"
-    while True:
-        decision = policy.act(obs, rng)
-        next_obs, reward, terminated, truncated, info = env.step(decision.action)
-        outcomes.append(
-            Outcome(
-                kind=decision.action.kind,
-                grasped=bool(info["grasped"]),
-                placed=bool(info["placed"]),
-                dropped=bool(info["dropped"]),
-                changed=bool(info["changed"]),
-                reason=str(info.get("reason", "")),
-                lost=int(info.get("lost", 0)),
-            )
-        )
-        if hasattr(policy, "record_outcome"):
-            policy.record_outcome(
-                decision.action,
-                bool(info["changed"]),
-                grasped=bool(info["grasped"]),
-                placed=bool(info["placed"]),
-            )
-        if hasattr(policy, "observe"):
-            policy.observe(obs, decision, float(reward), next_obs, bool(terminated))
-        if hook is not None:
-            hook(env, len(outcomes), obs, decision, policy, float(reward), info)
-        obs = next_obs
-        if terminated or truncated:
-            end = "cleared" if terminated else "cut off"
-            break
-    row = {
+    result = run_episode(env, policy, job.seed, reset_options(job), rng, hooks)
+    return {
         "category": job.category,
         "scenario": Path(job.scenario).stem if job.scenario else "",
         "episode": job.episode,
         "seed": job.seed,
-        **episode_metrics(objects, outcomes),
-        "removed": int(info.get("objects_removed", 0)),
+        **episode_metrics(result.objects, result.outcomes),
+        "removed": result.removed,
         "policy": policy_name,
-        "end": end,
-        "wall_s": time.perf_counter() - start,
+        "end": result.end,
+        "rules": rules,
+        "wall_s": result.wall_s,
     }
-    return row
 
 
-def _run_jobs(spec: PolicySpec, jobs: Sequence[EpisodeJob]) -> list[dict[str, Any]]:
-    from gsctl.sim.env import GraspSlideEnv
-
-    policy = build_policy(spec)
+def _run_jobs(
+    spec: PolicySpec,
+    jobs: Sequence[EpisodeJob],
+    hook: EpisodeHook | None = None,
+    progress: Callable[[dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """The rows of `jobs` in this process; `hook` watches the first episode only."""
+    policy, hooks = build_policy(spec)
+    rules = policy_rules(spec)
     env = GraspSlideEnv(spec.config)
+    rows = []
     try:
-        return [run_episode(env, policy, job, spec.kind) for job in jobs]
+        for index, job in enumerate(jobs):
+            watching = [*hooks, hook] if hook is not None and index == 0 else hooks
+            rows.append(evaluate_episode(env, policy, job, spec.kind, rules, watching))
+            if progress is not None:
+                progress(rows[-1])
     finally:
         env.close()
+    return rows
 
 
 def _worker(args: tuple[PolicySpec, list[EpisodeJob]]) -> list[dict[str, Any]]:
-    import torch
-
     torch.set_num_threads(1)
     spec, jobs = args
     return _run_jobs(spec, jobs)
@@ -542,20 +440,7 @@ def evaluate(
     on the first job.
     """
     if workers <= 1 or len(jobs) <= 1:
-        from gsctl.sim.env import GraspSlideEnv
-
-        policy = build_policy(spec)
-        env = GraspSlideEnv(spec.config)
-        rows = []
-        try:
-            for index, job in enumerate(jobs):
-                row = run_episode(env, policy, job, spec.kind, hook if index == 0 else None)
-                rows.append(row)
-                if progress is not None:
-                    progress(row)
-        finally:
-            env.close()
-        return rows
+        return _run_jobs(spec, jobs, hook, progress)
     workers = min(workers, len(jobs))
     shares = [list(jobs[i::workers]) for i in range(workers)]
     context = multiprocessing.get_context("spawn")
@@ -570,6 +455,47 @@ def evaluate(
         for row in ordered:
             progress(row)
     return ordered
+
+
+def run_evaluation(
+    spec: PolicySpec,
+    jobs: Sequence[EpisodeJob],
+    categories: Sequence[str],
+    out: Path,
+    command: str,
+    workers: int = 1,
+    hook: EpisodeHook | None = None,
+    progress: Callable[[dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Evaluate, then write episodes.csv, summary.csv and run.json into `out`.
+
+    Args:
+        spec: the policy.
+        jobs: the episodes (`plan_jobs`).
+        categories: summary rows, in order.
+        out: output folder.
+        command: the command line, recorded in run.json.
+        workers: parallel episode processes (`evaluate`).
+        hook: watches the first episode (in-process only).
+        progress: called with each finished episode's row.
+
+    Returns:
+        The summary rows.
+    """
+    rows = evaluate(spec, jobs, workers, hook, progress)
+    summary = write_results(out, rows, categories)
+    protocol = {k: v for k, v in asdict(spec.config.eval).items() if k not in ("episodes", "seed")}
+    write_run_json(
+        out,
+        command=command,
+        policy=spec.kind,
+        checkpoint=spec.checkpoint,
+        rules=policy_rules(spec),
+        episodes=len(jobs),
+        first_seed=jobs[0].seed if jobs else None,
+        protocol=protocol,
+    )
+    return summary
 
 
 def write_results(

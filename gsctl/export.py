@@ -25,6 +25,7 @@ import torch
 from torch import Tensor, nn
 
 from gsctl import __version__
+from gsctl.checkpoints import load_learned
 from gsctl.config import ACTION_NAMES, Config, rotation_yaw_deg
 from gsctl.errors import GsctlError
 from gsctl.results import atomic_write_text, atomic_write_with
@@ -190,8 +191,6 @@ def manifest(config: Config, model_file: Path, fmt: str, checkpoint: Path) -> di
 
 
 def _load(checkpoint: Path) -> tuple[Config, nn.Module]:
-    from gsctl.evaluation import load_learned
-
     config, qnet = load_learned(str(checkpoint), "cpu")
     qnet.eval()
     return config, qnet

@@ -1,4 +1,4 @@
-"""Run folders and crash-safe files: atomic writes, appended CSV logs, checkpoints.
+"""Crash-safe result files: atomic writes, appended CSV logs, and run.json.
 
 Every file a run leaves behind is either complete or absent: whole files are
 written to a temporary name in the same folder and renamed over the target
@@ -11,22 +11,15 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import os
 import tempfile
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from gsctl.config import legacy_rules
 from gsctl.errors import GsctlError
-
-CHECKPOINT_FORMAT = "gsctl-checkpoint"
-"""Value of the `format` key of every gsctl checkpoint."""
-CHECKPOINT_VERSION = 1
-"""Checkpoint layout version; bumped when the layout changes incompatibly."""
-
-
-class CheckpointError(GsctlError):
-    """A checkpoint file that is missing, unreadable or not a usable gsctl checkpoint."""
 
 
 def _read_umask() -> int:
@@ -139,7 +132,7 @@ class CsvLog:
         reader = csv.reader(line for line in complete if line)
         header = next(reader, None)
         if header != self.columns:
-            raise ValueError(f"{self.path}: unexpected columns {header}; expected {self.columns}")
+            raise GsctlError(f"{self.path}: unexpected columns {header}; expected {self.columns}")
         rows = [dict(zip(header, r, strict=False)) for r in reader if len(r) == len(header)]
         if keep is not None:
             rows = [r for r in rows if keep(r)]
@@ -161,40 +154,60 @@ class CsvLog:
         self.close()
 
 
-def save_torch(obj: Any, path: Path) -> None:
-    """torch.save `obj` atomically."""
-    import torch
+def write_run_json(
+    folder: Path,
+    *,
+    command: str,
+    policy: str,
+    checkpoint: str,
+    rules: str,
+    episodes: int,
+    first_seed: int | None,
+    protocol: Mapping[str, Any],
+) -> Path:
+    """Write `folder/run.json`, what an evaluation was made with (docs/formats.md).
 
-    atomic_write_with(path, lambda tmp: torch.save(obj, tmp))
-
-
-def load_checkpoint(path: Path, map_location: str = "cpu") -> dict[str, Any]:
-    """Load and validate a gsctl checkpoint.
+    Args:
+        folder: the evaluation's output folder.
+        command: the command line that ran it.
+        policy: 'learned', 'heuristic' or 'random'.
+        checkpoint: the checkpoint evaluated ('' for the floors).
+        rules: the canonical spec of the evaluation rules that acted.
+        episodes: episodes run.
+        first_seed: the seed of the first episode (None without episodes).
+        protocol: the evaluation config section, less its episodes and seed.
 
     Returns:
-        The checkpoint dict with at least `format`, `version`, `config` and `model`.
+        The file's path.
+    """
+    info = {
+        "command": command,
+        "policy": policy,
+        "checkpoint": checkpoint,
+        "rules": rules,
+        "episodes": episodes,
+        "seed_of_first_episode": first_seed,
+        "eval": dict(protocol),
+    }
+    path = Path(folder) / "run.json"
+    atomic_write_text(path, json.dumps(info, indent=2) + "\n")
+    return path
+
+
+def read_run_json(folder: Path) -> dict[str, Any]:
+    """The run.json of an evaluation folder, with `rules` filled in for files written by
+    gsctl 0.1 (from their separate rule fields).
 
     Raises:
-        CheckpointError: missing file, unreadable file, or not a gsctl checkpoint.
+        GsctlError: no run.json, or not JSON.
     """
-    import torch
-
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: checkpoint file not found")
+    path = Path(folder) / "run.json"
     try:
-        # weights_only: a checkpoint is plain data; never run code from a downloaded file.
-        data = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as exc:  # any unpickling failure means the file is unusable
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__})") from None
-    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path}: not a gsctl checkpoint (no format '{CHECKPOINT_FORMAT}')")
-    if data.get("version") != CHECKPOINT_VERSION:
-        raise CheckpointError(
-            f"{path}: checkpoint version {data.get('version')} is not supported "
-            f"(expected {CHECKPOINT_VERSION})"
-        )
-    for key in ("config", "model"):
-        if key not in data:
-            raise CheckpointError(f"{path}: checkpoint has no '{key}' entry")
-    return data
+        info = json.loads(path.read_text())
+    except OSError:
+        raise GsctlError(f"{path}: not found (expected an eval or test-clutter folder)") from None
+    except ValueError as exc:
+        raise GsctlError(f"{path}: not JSON ({exc})") from None
+    if "rules" not in info:
+        info["rules"] = legacy_rules(info.get("eval", {}))
+    return info

@@ -18,10 +18,9 @@ and RNG streams continue as if the run had never stopped.
 from __future__ import annotations
 
 import json
-import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -29,19 +28,30 @@ from typing import Any
 import numpy as np
 import torch
 
-from gsctl.actions import Outcome, succeeded
-from gsctl.config import PACKED, Config, ConfigError, EvalConfig
-from gsctl.errors import GsctlError
-from gsctl.evaluation import checkpoint_config, episode_metrics, episode_seed
-from gsctl.results import (
-    CHECKPOINT_FORMAT,
-    CHECKPOINT_VERSION,
+from gsctl.actions import succeeded
+from gsctl.agents.factory import build_learner
+from gsctl.agents.policy import EpsilonGreedyPolicy, Policy
+from gsctl.agents.replay import Transition
+from gsctl.checkpoints import (
     CheckpointError,
-    CsvLog,
-    atomic_write_text,
+    checkpoint_config,
+    checkpoint_payload,
     load_checkpoint,
     save_torch,
 )
+from gsctl.config import Config, ConfigError
+from gsctl.errors import GsctlError
+from gsctl.results import CsvLog, atomic_write_text
+from gsctl.rollout import (
+    TRAIN_CATEGORY,
+    EpisodeHook,
+    Step,
+    episode_metrics,
+    episode_seed,
+    run_episode,
+    training_reset_options,
+)
+from gsctl.sim.env import GraspSlideEnv
 
 STEP_COLUMNS: tuple[str, ...] = (
     "episode",
@@ -84,8 +94,6 @@ EPISODE_COLUMNS: tuple[str, ...] = (
 
 RUNNING_WINDOW = 50
 """Episodes averaged by the progress display's running success rates."""
-TRAIN_CATEGORY = "train"
-"""Category name that seeds training scenes (never used by evaluation)."""
 
 
 class TrainingError(GsctlError):
@@ -124,26 +132,6 @@ def epsilon_for(config: Config, episode: int) -> float:
     return t.epsilon_start + frac * (t.epsilon_end - t.epsilon_start)
 
 
-def episode_objects(config: Config, seed: int) -> int:
-    """Object count of the training clutter with episode seed `seed` (see TrainConfig)."""
-    t = config.train
-    if t.objects_max <= t.objects:
-        return t.objects
-    return int(np.random.default_rng([seed, t.objects_max]).integers(t.objects, t.objects_max + 1))
-
-
-PACKED_STREAM = 7
-"""Extra seed word of the draw that decides whether a training episode is a packed grid."""
-
-
-def episode_options(config: Config, seed: int) -> dict[str, Any]:
-    """Reset options of the training episode with episode seed `seed` (see TrainConfig)."""
-    fraction = config.train.packed_fraction
-    if fraction > 0 and np.random.default_rng([seed, PACKED_STREAM]).random() < fraction:
-        return {"density": PACKED}
-    return {"objects": episode_objects(config, seed)}
-
-
 def default_run_dir(config: Config, root: Path = Path("runs")) -> Path:
     """runs/<method>-<preset>-<seed>-<YYYYmmdd-HHMMSS>."""
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -161,45 +149,12 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def build_learner(config: Config, device: torch.device) -> Any:
-    """The Q-network (pretrained trunks if asked) and the learner of config.train.method."""
-    from gsctl.model.qnet import QNetwork
+class Trainer(EpisodeHook):
+    """One training run in one folder; `run()` trains until config.train.episodes.
 
-    torch.manual_seed(config.train.seed)
-    qnet = QNetwork(config.model, config.workspace.pixels)
-    if config.train.pretrained:
-        qnet.load_pretrained(config.train.pretrained)
-    return build_learner_for(config, qnet.to(device), device)
-
-
-def build_learner_for(config: Config, qnet: Any, device: torch.device) -> Any:
-    """The learner of config.train.method around an existing Q-network."""
-    from gsctl.agents.dqn import GSLearner
-    from gsctl.agents.supervised import SupervisedLearner
-
-    if config.train.method == "gs":
-        return GSLearner(qnet, config, device)
-    if config.train.method == "baseline":
-        return SupervisedLearner(qnet, config, device)
-    raise ConfigError(f"--method: unknown method {config.train.method!r}; expected gs or baseline")
-
-
-def checkpoint_payload(
-    config: Config, model_state: dict[str, Any], learner_state: dict[str, Any], progress: dict
-) -> dict[str, Any]:
-    """The dict saved as a checkpoint: format, config, weights, learner state, progress."""
-    return {
-        "format": CHECKPOINT_FORMAT,
-        "version": CHECKPOINT_VERSION,
-        "config": config.to_dict(),
-        "model": model_state,
-        "learner": learner_state,
-        "progress": progress,
-    }
-
-
-class Trainer:
-    """One training run in one folder; `run()` trains until config.train.episodes."""
+    It watches its own episodes as their hook: after every action it builds the
+    transition, makes the learner's update and writes the steps.csv row.
+    """
 
     def __init__(
         self,
@@ -230,6 +185,10 @@ class Trainer:
         self.episode = 0
         self.wall_s = 0.0
         self.history: deque[dict[str, Any]] = deque(maxlen=RUNNING_WINDOW)
+        self.epsilon = epsilon_for(config, self.episode)
+        """Exploration probability of the episode being run."""
+        self.losses: list[float] = []
+        """Update losses of the episode being run."""
         if resume:
             self._restore()
         else:
@@ -340,78 +299,62 @@ class Trainer:
 
     def run_episode(self) -> dict[str, Any]:
         """Train through one episode; log its steps; return its episodes.csv row."""
-        from gsctl.agents.replay import Transition
-
-        start = time.perf_counter()
         cfg = self.config
-        epsilon = epsilon_for(cfg, self.episode)
+        self.epsilon = epsilon_for(cfg, self.episode)
+        self.losses: list[float] = []
         seed = episode_seed(cfg.train.seed, TRAIN_CATEGORY, self.episode)
-        obs, info = self.env.reset(seed=seed, options=episode_options(cfg, seed))
-        objects = int(info["objects"])
-        outcomes: list[Outcome] = []
-        losses: list[float] = []
-        done = False
-        while not done:
-            decision = self.learner.act(obs, epsilon, self.rng)
-            action = decision.action
-            next_obs, reward, terminated, truncated, info = self.env.step(action)
-            outcome = Outcome(
-                kind=action.kind,
-                grasped=bool(info["grasped"]),
-                placed=bool(info["placed"]),
-                dropped=bool(info["dropped"]),
-                changed=bool(info["changed"]),
-                reason=str(info.get("reason", "")),
-                lost=int(info.get("lost", 0)),
-            )
-            outcomes.append(outcome)
-            transition = Transition(
-                color=obs["color"],
-                height=obs["height"],
-                action=action,
-                reward=float(reward),
-                next_color=next_obs["color"],
-                next_height=next_obs["height"],
-                done=bool(terminated),
-                success=succeeded(outcome, cfg.rewards),
-            )
-            progress = self.episode / max(1, cfg.train.episodes)
-            loss = float(self.learner.update(transition, progress))
-            losses.append(loss)
-            self.steps_log.write(
-                {
-                    "episode": self.episode,
-                    "step": len(outcomes) - 1,
-                    "action": action.name,
-                    "rotation": action.rotation,
-                    "row": action.row,
-                    "col": action.col,
-                    "q_value": decision.q_value,
-                    "reward": float(reward),
-                    "grasped": outcome.grasped,
-                    "placed": outcome.placed,
-                    "changed": outcome.changed,
-                    "epsilon": epsilon,
-                    "loss": loss,
-                    "explored": decision.explored,
-                    "iteration": int(self.learner.iteration),
-                    "reason": outcome.reason,
-                }
-            )
-            obs = next_obs
-            done = bool(terminated or truncated)
-        metrics = episode_metrics(objects, outcomes)
-        wall = time.perf_counter() - start
+        policy = EpsilonGreedyPolicy(self.learner, self.epsilon)
+        result = run_episode(
+            self.env, policy, seed, training_reset_options(cfg, seed), self.rng, hooks=(self,)
+        )
+        metrics = episode_metrics(result.objects, result.outcomes)
         row = {
             "episode": self.episode,
             **{k: metrics[k] for k in EPISODE_COLUMNS if k in metrics},
-            "epsilon": epsilon,
-            "wall_s": wall,
+            "epsilon": self.epsilon,
+            "wall_s": result.wall_s,
             "iterations": int(self.learner.iteration),
-            "loss_mean": float(np.mean(losses)) if losses else float("nan"),
+            "loss_mean": float(np.mean(self.losses)) if self.losses else float("nan"),
         }
-        self.wall_s += wall
+        self.wall_s += result.wall_s
         return row
+
+    def on_step(self, env: GraspSlideEnv, policy: Policy, step: Step) -> None:
+        """The learner's update on the step's transition, and its steps.csv row."""
+        action, outcome = step.decision.action, step.outcome
+        transition = Transition(
+            color=step.obs["color"],
+            height=step.obs["height"],
+            action=action,
+            reward=step.reward,
+            next_color=step.next_obs["color"],
+            next_height=step.next_obs["height"],
+            done=step.terminated,
+            success=succeeded(outcome, self.config.rewards),
+        )
+        progress = self.episode / max(1, self.config.train.episodes)
+        loss = float(self.learner.update(transition, progress))
+        self.losses.append(loss)
+        self.steps_log.write(
+            {
+                "episode": self.episode,
+                "step": step.index,
+                "action": action.name,
+                "rotation": action.rotation,
+                "row": action.row,
+                "col": action.col,
+                "q_value": step.decision.q_value,
+                "reward": step.reward,
+                "grasped": outcome.grasped,
+                "placed": outcome.placed,
+                "changed": outcome.changed,
+                "epsilon": self.epsilon,
+                "loss": loss,
+                "explored": step.decision.explored,
+                "iteration": int(self.learner.iteration),
+                "reason": outcome.reason,
+            }
+        )
 
     def run(self, on_episode: Callable[[EpisodeReport], None] | None = None) -> int:
         """Train until config.train.episodes; returns the number of episodes done.
@@ -420,8 +363,6 @@ class Trainer:
             TrainingInterrupted: on Ctrl-C; everything up to the last finished
                 episode is saved.
         """
-        from gsctl.sim.env import GraspSlideEnv
-
         self.env = GraspSlideEnv(self.config, seed=self.config.train.seed)
         try:
             while self.episode < self.config.train.episodes:
@@ -454,10 +395,6 @@ class Trainer:
         )
 
 
-LAST_EPISODES = 100
-"""Episodes averaged for a training card's final training success figures."""
-
-
 def stored_preset(run_dir: Path) -> str | None:
     """The preset name in a run folder's config.json; None when there is none to read."""
     try:
@@ -465,142 +402,3 @@ def stored_preset(run_dir: Path) -> str | None:
     except (OSError, ValueError, AttributeError):
         return None
     return value if isinstance(value, str) else None
-
-
-def machine_description() -> dict[str, Any]:
-    """Cores and CPU model of this machine (and torch's threads here), for training cards."""
-    import os
-    import platform
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cores": os.cpu_count(), "cpu": cpu, "torch_threads": torch.get_num_threads()}
-
-
-def ship_checkpoint(
-    run_dir: Path,
-    out: Path,
-    results: Path | None = None,
-    full: bool = False,
-    slide_margin: float | None = None,
-    slide_after_failed_grasps: int | None = None,
-    grasp_clearance: bool | None = None,
-    avoid_failed_grasps: bool | None = None,
-) -> Path:
-    """Write a deployable checkpoint of a run and its training card (`out` with .json).
-
-    The shipped file keeps the config, the weights and the progress counters, but
-    not the optimizer or replay memory (it is for evaluation, not for resuming),
-    unless `full`: then it is the whole latest.pt, which a run folder holding the
-    same config.json and logs resumes from (without its replay memory).
-
-    Args:
-        run_dir: a training run folder.
-        out: the .pt file to write.
-        results: optional evaluation folder (summary.csv and run.json) whose
-            figures go into the card.
-        full: keep the learner state (optimizer, counters, random streams).
-        slide_margin: the `eval.slide_margin` the shipped policy is evaluated with
-            (None keeps the run's).
-        slide_after_failed_grasps: the `eval.slide_after_failed_grasps` it is evaluated
-            with (None keeps the run's).
-        grasp_clearance: the `eval.grasp_clearance` it is evaluated with (None keeps the
-            run's).
-        avoid_failed_grasps: the `eval.avoid_failed_grasps` it is evaluated with (None
-            keeps the run's).
-        An evaluation folder measured with other values of these four is refused.
-
-    Returns:
-        The card's path.
-    """
-    from gsctl.results import read_csv
-
-    run_dir = Path(run_dir)
-    evaluation: dict[str, Any] | None = None
-    if results is not None:
-        results = Path(results)
-        for name in ("summary.csv", "run.json"):
-            if not (results / name).is_file():
-                raise TrainingError(
-                    f"--results: no {name} in {results} (expected an eval or test-clutter folder)"
-                )
-        evaluation = {
-            "summary": read_csv(results / "summary.csv"),
-            **json.loads((results / "run.json").read_text()),
-        }
-    data = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
-    progress = data["progress"]
-    # config.json is what a resume trains with (it may record fields the checkpoint predates).
-    config_path = run_dir / "config.json"
-    config = json.loads(config_path.read_text()) if config_path.is_file() else data["config"]
-    settings = {
-        "slide_margin": slide_margin,
-        "slide_after_failed_grasps": slide_after_failed_grasps,
-        "grasp_clearance": grasp_clearance,
-        "avoid_failed_grasps": avoid_failed_grasps,
-    }
-    chosen = {name: value for name, value in settings.items() if value is not None}
-    if chosen:
-
-        def with_settings(cfg: dict[str, Any]) -> dict[str, Any]:
-            return {**cfg, "eval": {**cfg["eval"], **chosen}}
-
-        data["config"], config = with_settings(data["config"]), with_settings(config)
-    if evaluation is not None and "eval" in evaluation:
-        defaults = asdict(EvalConfig())
-        for name in settings:
-            shipped_value = data["config"]["eval"].get(name, defaults[name])
-            measured = evaluation["eval"].get(name, defaults[name])
-            if measured != shipped_value:
-                option = "--" + name.replace("_", "-")
-                raise TrainingError(
-                    f"--results: {results} was measured with {name} {measured}, "
-                    f"the shipped policy uses {shipped_value} (see {option})"
-                )
-    if full:
-        shipped = data
-    else:
-        shipped = {k: data[k] for k in ("format", "version", "config", "model")}
-        shipped["progress"] = {k: progress[k] for k in ("episode", "iteration", "wall_s")}
-    save_torch(shipped, Path(out))
-    rows = read_csv(run_dir / "episodes.csv")[: int(progress["episode"])]
-    last = rows[-LAST_EPISODES:]
-
-    def mean(key: str) -> float | None:
-        values = [float(r[key]) for r in last if r.get(key) not in ("", None)]
-        return float(np.mean(values)) if values else None
-
-    # The training process's thread count, not this one's; older checkpoints did not record it.
-    machine = machine_description()
-    machine.pop("torch_threads")
-    if "torch_threads" in progress:
-        machine["torch_threads"] = int(progress["torch_threads"])
-    card: dict[str, Any] = {
-        "checkpoint": Path(out).name,
-        "preset": data["config"]["preset"],
-        "method": data["config"]["train"]["method"],
-        "seed": data["config"]["train"]["seed"],
-        "episodes_trained": int(progress["episode"]),
-        "iterations_trained": int(progress["iteration"]),
-        "wall_clock_hours": round(float(progress["wall_s"]) / 3600.0, 3),
-        "machine": machine,
-        "final_training": {
-            "episodes_averaged": len(last),
-            "success_rate": mean("success_rate"),
-            "grasp_success": mean("grasp_success"),
-            "completion": mean("completed"),
-        },
-        "run_dir": str(run_dir),
-        "config": config,
-    }
-    if evaluation is not None:
-        card["evaluation"] = evaluation
-    card_path = Path(out).with_suffix(".json")
-    atomic_write_text(card_path, json.dumps(card, indent=2) + "\n")
-    return card_path

@@ -10,7 +10,8 @@ import cv2
 import numpy as np
 
 from gsctl.config import ACTION_NAMES, rotation_yaw_deg
-from gsctl.results import atomic_write_with
+from gsctl.errors import GsctlError
+from gsctl.results import atomic_write_with, read_csv
 
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 TILE_PX = 160
@@ -191,3 +192,44 @@ def training_curves(
         "success rate": (xs, moving_average([num(r["success_rate"]) for r in episodes], window)),
         "grasp success": (xs, moving_average([num(r["grasp_success"]) for r in episodes], window)),
     }
+
+
+def join_episode_logs(runs: Sequence[Path]) -> list[dict[str, str]]:
+    """The episodes.csv rows of several runs, joined in episode order.
+
+    Args:
+        runs: run folders or episodes.csv files; each must start after the one before it
+            (a run warm-started from another continues its episode numbers).
+
+    Raises:
+        GsctlError: a missing log, one without episode rows, or runs out of order.
+    """
+    rows: list[dict[str, str]] = []
+    for run in runs:
+        path = Path(run) / "episodes.csv" if Path(run).is_dir() else Path(run)
+        if not path.is_file():
+            raise GsctlError(f"{path}: no episodes.csv here")
+        part = read_csv(path)
+        if not part or "success_rate" not in part[0] or "episode" not in part[0]:
+            raise GsctlError(f"{path}: no episode rows with a success_rate column")
+        if rows and int(part[0]["episode"]) <= int(rows[-1]["episode"]):
+            raise GsctlError(
+                f"{path}: starts at episode {part[0]['episode']}, not after episode "
+                f"{rows[-1]['episode']} of the run before it"
+            )
+        rows += part
+    return rows
+
+
+def write_training_curve(runs: Sequence[Path], out: Path, window: int) -> None:
+    """A PNG of moving-average success rate and grasp success against episode of the
+    joined logs of `runs` (see `join_episode_logs`)."""
+    rows = join_episode_logs(runs)
+    first, last = rows[0]["episode"], rows[-1]["episode"]
+    image = line_plot(
+        training_curves(rows, window),
+        f"training (episodes {first}-{last}, moving average over {window})",
+        "episode",
+        "rate",
+    )
+    write_png(out, image)

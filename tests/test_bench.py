@@ -106,18 +106,6 @@ def test_json_and_table_of_synthetic_results(tmp_path: Path) -> None:
     assert "1" in row and "0.5" in row and "2" in row and "ms" in row
 
 
-def test_check_results_rejects_a_missing_ratio() -> None:
-    results = {
-        "preset": "smoke",
-        "device": "cpu",
-        "machine": "m",
-        "backbone": "b",
-        "decision_ms": 1.0,
-    }
-    with pytest.raises(AssertionError):
-        check_results(results)
-
-
 def _touched_block() -> mmap.mmap:
     """A fresh anonymous mapping of BLOCK_MIB with every page written, so it is resident."""
     block = mmap.mmap(-1, BLOCK_MIB * MIB)
@@ -156,7 +144,9 @@ def test_memory_step_runs_in_a_fresh_process() -> None:
     result = run_memory_step(model, 32, torch.device("cpu"))
     # The smoke network's step is small enough for the allocator to serve it from memory it
     # already holds, so its peak may add nothing; the measurement itself is tested above.
-    assert result["added_bytes"] >= 0 and result["step_s"] > 0
+    # What it adds is the step's own memory, not the process's: a torch process's resident
+    # set is several times BLOCK_MIB.
+    assert 0 <= result["added_bytes"] < BLOCK_MIB * MIB and result["step_s"] > 0
     assert result["padded_px"] == 48  # 32 px heightmap, diagonal 46.3 px, stride 8
     with pytest.raises(BenchError, match=r"memory step \(memory_efficient=.*rotations"):
         run_memory_step(replace(model, rotations=0), 32, torch.device("cpu"))

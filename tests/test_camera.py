@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+from collections.abc import Iterator
 
 import numpy as np
 import pybullet as p
 import pytest
 
 from gsctl.config import SimConfig, WorkspaceConfig
-from gsctl.scenarios import bare_world
 from gsctl.sim.camera import HeightmapSensor, tiny_orthographic_matrix
+from gsctl.sim.cell import Cell
 from gsctl.sim.shapes import ObjectSpec, spawn_objects
 
 RED = (1.0, 0.0, 0.0)
@@ -29,11 +31,19 @@ def mask_span(mask: np.ndarray) -> tuple[tuple[int, int], tuple[int, int]]:
     return (int(rows.min()), int(rows.max())), (int(cols.min()), int(cols.max()))
 
 
+@contextlib.contextmanager
+def bare_world(ws: WorkspaceConfig, sim: SimConfig) -> Iterator[int]:
+    """The PyBullet client of an empty work cell (the environment's world, no objects)."""
+    with Cell(sim, ws) as cell:
+        yield cell.client
+
+
 @pytest.fixture
 def sim():
     return SimConfig()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("pixels", [32, 112, 224])
 @pytest.mark.parametrize("perspective", [True, False])
 def test_cube_lands_on_its_pixels_with_its_height(pixels, perspective, sim):
@@ -58,6 +68,7 @@ def test_cube_lands_on_its_pixels_with_its_height(pixels, perspective, sim):
     assert np.all(height[outside] == 0.0)
 
 
+@pytest.mark.slow
 def test_col_grows_with_x_and_row_with_y(sim):
     ws = WorkspaceConfig(pixels=64)
     with bare_world(ws, sim) as client:
@@ -75,6 +86,7 @@ def test_col_grows_with_x_and_row_with_y(sim):
     assert rows.mean() > 0.8 * ws.pixels and abs(cols.mean() - ws.pixels / 2) < 2
 
 
+@pytest.mark.slow
 def test_t_block_stem_shows_at_low_rows(sim):
     ws = WorkspaceConfig(pixels=112)
     with bare_world(ws, sim) as client:
@@ -87,6 +99,7 @@ def test_t_block_stem_shows_at_low_rows(sim):
     assert abs(filled[rows[0] + 2] - 0.025 / ws.pixel_size) <= 2
 
 
+@pytest.mark.slow
 def test_colour_lands_on_the_height_pixels(sim):
     ws = WorkspaceConfig(pixels=112)
     specs = [
@@ -105,6 +118,7 @@ def test_colour_lands_on_the_height_pixels(sim):
     assert mask_span(red) == mask_span(tall)
 
 
+@pytest.mark.slow
 def test_perspective_point_cloud_matches_ray_heights_on_box_tops(sim):
     ws = WorkspaceConfig(pixels=112)
     specs = [
@@ -139,6 +153,7 @@ def test_perspective_point_cloud_matches_ray_heights_on_box_tops(sim):
     assert np.all(persp[belt] == 0.0)
 
 
+@pytest.mark.slow
 def test_empty_workspace_reads_zero(sim):
     ws = WorkspaceConfig(pixels=48)
     with bare_world(ws, sim) as client:
@@ -148,6 +163,7 @@ def test_empty_workspace_reads_zero(sim):
     assert np.ptp(color.reshape(-1, 3), axis=0).max() <= 2
 
 
+@pytest.mark.slow
 def test_heights_below_belt_clip_to_zero_and_outside_is_ignored(sim):
     ws = WorkspaceConfig(pixels=48)
     client = p.connect(p.DIRECT)
@@ -177,6 +193,7 @@ def test_heights_below_belt_clip_to_zero_and_outside_is_ignored(sim):
     assert cols.max() < ws.pixels * 0.7  # the pillar outside (x = 0.30 m) is not seen
 
 
+@pytest.mark.slow
 def test_perspective_only_adds_where_higher(sim):
     ws = WorkspaceConfig(pixels=112)
     with bare_world(ws, sim) as client:
@@ -196,6 +213,7 @@ def test_perspective_only_adds_where_higher(sim):
         assert cols[0] >= tall_cols[0] - 1 and cols[1] <= tall_cols[1] + 1
 
 
+@pytest.mark.slow
 def test_perspective_image(sim):
     ws = WorkspaceConfig(pixels=32)
     tx, ty, _ = sim.perspective_target

@@ -83,8 +83,9 @@ def test_blocked_grasps_are_masked_and_slides_left_alone() -> None:
         mask_blocked_grasps(q, clear[:4])
 
 
-def test_the_cell_stops_the_descent_that_clearance_rules_out() -> None:
-    config = lite().with_overrides(sim={"planner": "straight"})
+@pytest.mark.slow
+def test_the_cell_stops_the_descent_that_clearance_rules_out(straight_lite) -> None:
+    config = straight_lite
     env = GraspSlideEnv(config, seed=0)
     # Cube faces 10 mm apart along x: at full opening (55 mm from the centre) a finger
     # lands on the neighbour when the jaws close along x, and misses it along y.

@@ -2,6 +2,7 @@
 
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from gsctl.cli import app
@@ -93,6 +94,7 @@ def test_bad_scenario_file_is_refused_by_name(tmp_path):
     _one_line_error(result, "bad.toml")
 
 
+@pytest.mark.slow
 def test_train_lr_sets_the_learning_rate_and_refuses_zero(tmp_path):
     run = tmp_path / "run"
     args = ["train", "--preset", "smoke", "--episodes", "1", "--run-dir", str(run), "--quiet"]

@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
 import pytest
-import torch
 
 from gsctl.compare import (
     CURVE_COLUMNS,
@@ -27,14 +25,7 @@ from gsctl.results import read_csv, write_csv
 
 LEARNED = ("gs", "baseline", "resnet", "no-slide-rewards", "no-pretrained", "no-depth")
 
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread() -> Iterator[None]:
-    """Smoke-sized networks run fastest on one thread, and a shared machine does not thrash."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def test_variant_configs() -> None:
@@ -212,6 +203,7 @@ def compared(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object, li
     return out, table, lines
 
 
+@pytest.mark.slow
 def test_compare_writes_every_file(compared: tuple[Path, object, list[str]]) -> None:
     out, table, lines = compared
     curves = read_csv(out / "curves.csv")
@@ -240,6 +232,7 @@ def test_compare_writes_every_file(compared: tuple[Path, object, list[str]]) -> 
     assert any("training gs" in line for line in lines)
 
 
+@pytest.mark.slow
 def test_from_reuses_a_run_without_training(
     compared: tuple[Path, object, list[str]], tmp_path: Path
 ) -> None:
@@ -262,6 +255,7 @@ def test_from_reuses_a_run_without_training(
     assert again["seed"] == first_row["seed"] and again["actions"] == first_row["actions"]
 
 
+@pytest.mark.slow
 def test_no_eval_compares_training_only(
     compared: tuple[Path, object, list[str]], tmp_path: Path
 ) -> None:

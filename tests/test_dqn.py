@@ -19,10 +19,7 @@ from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action
 from gsctl.agents.dqn import GSLearner
 from gsctl.agents.policy import (
     Decision,
-    LearnerPolicy,
-    Policy,
     best_in_kind,
-    epsilon_at,
     epsilon_greedy,
     greedy_action,
     greedy_with_margin,
@@ -35,14 +32,7 @@ PIXELS = 12
 ROTATIONS = 4
 CPU = torch.device("cpu")
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny networks run fastest on one thread (and never stall on a busy machine)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 class FakeQNet(nn.Module):
@@ -150,15 +140,6 @@ def hand_maps() -> np.ndarray:
 
 
 # --- epsilon-greedy ---------------------------------------------------------------------------
-
-
-def test_epsilon_schedule_is_linear_then_constant():
-    cfg = replace(smoke().train, epsilon_start=0.3, epsilon_end=0.1, epsilon_decay_episodes=100)
-    assert epsilon_at(0, cfg) == pytest.approx(0.3)
-    assert epsilon_at(50, cfg) == pytest.approx(0.2)
-    assert epsilon_at(100, cfg) == pytest.approx(0.1)
-    assert epsilon_at(5000, cfg) == pytest.approx(0.1)
-    assert epsilon_at(3, replace(cfg, epsilon_decay_episodes=0)) == pytest.approx(0.1)
 
 
 def test_greedy_is_the_argmax_over_all_maps():
@@ -285,9 +266,6 @@ def test_act_is_epsilon_greedy_in_eval_mode():
     assert q.shape == (3, ROTATIONS, PIXELS, PIXELS)
     assert decision.action == greedy_action(q)[0] and not decision.explored
     assert decision.q_value == pytest.approx(float(q.max()))
-    policy = LearnerPolicy(learner)
-    assert isinstance(policy, Policy)
-    assert policy.act(obs, np.random.default_rng(0)).action == decision.action
 
 
 @pytest.mark.parametrize("reuse", [True, False])

@@ -29,6 +29,8 @@ INFO_KEYS = {
     "action_cap",
 }
 
+pytestmark = pytest.mark.slow  # every test builds the simulated cell
+
 
 @pytest.fixture
 def env():
@@ -37,9 +39,18 @@ def env():
     e.close()
 
 
-def _lite_env(**sim) -> GraspSlideEnv:
-    cfg = lite().with_overrides(sim={"planner": "straight", **sim})
-    return GraspSlideEnv(cfg, seed=0)
+@pytest.fixture
+def lite_env(straight_lite):
+    """`lite_env(**sim)`: a lite GraspSlideEnv (straight-line planner), closed after the test."""
+    envs: list[GraspSlideEnv] = []
+
+    def make(**sim) -> GraspSlideEnv:
+        envs.append(GraspSlideEnv(straight_lite.with_overrides(sim=sim), seed=0))
+        return envs[-1]
+
+    yield make
+    for env in envs:
+        env.close()
 
 
 def _pixel(env: GraspSlideEnv, x: float, y: float) -> tuple[int, int]:
@@ -116,71 +127,59 @@ def test_empty_scene_terminates_with_every_info_key(env):
     assert info["physics_steps"] > 0 and info["sim_seconds"] > 0.0
 
 
-def test_grasp_step_places_cube_and_clears_workspace():
-    env = _lite_env()
-    try:
-        obs, info = env.reset(seed=0, options={"specs": [ObjectSpec("cube", (0.02, 0.04, 0.0))]})
-        row, col = _pixel(env, 0.02, 0.04)
-        obs, value, terminated, truncated, info = env.step(Action(GRASP, 0, row, col))
-        assert value == 1.0, info["reason"]
-        assert info["grasped"] and info["placed"] and not info["dropped"]
-        assert terminated and info["objects_left"] == 0 and info["placed_total"] == 1
-        assert float(obs["height"].max()) < 0.005
-    finally:
-        env.close()
+def test_grasp_step_places_cube_and_clears_workspace(lite_env):
+    env = lite_env()
+    obs, info = env.reset(seed=0, options={"specs": [ObjectSpec("cube", (0.02, 0.04, 0.0))]})
+    row, col = _pixel(env, 0.02, 0.04)
+    obs, value, terminated, truncated, info = env.step(Action(GRASP, 0, row, col))
+    assert value == 1.0, info["reason"]
+    assert info["grasped"] and info["placed"] and not info["dropped"]
+    assert terminated and info["objects_left"] == 0 and info["placed_total"] == 1
+    assert float(obs["height"].max()) < 0.005
 
 
-def test_unreachable_pixel_pose_fails_with_reason():
-    env = _lite_env()
-    try:
-        env.reset(seed=0, options={"specs": [ObjectSpec("cube", (0.0, 0.0, 0.0))]})
-        env.cell.robot.ik_tool = lambda *args, **kwargs: None
-        row, col = _pixel(env, 0.0, 0.0)
-        obs, value, terminated, truncated, info = env.step(Action(GRASP, 0, row, col))
-        assert value == 0.0 and not terminated
-        assert "unreachable" in info["reason"]
-        assert info["objects_left"] == 1
-    finally:
-        env.close()
+def test_unreachable_pixel_pose_fails_with_reason(lite_env):
+    env = lite_env()
+    env.reset(seed=0, options={"specs": [ObjectSpec("cube", (0.0, 0.0, 0.0))]})
+    env.cell.robot.ik_tool = lambda *args, **kwargs: None
+    row, col = _pixel(env, 0.0, 0.0)
+    obs, value, terminated, truncated, info = env.step(Action(GRASP, 0, row, col))
+    assert value == 0.0 and not terminated
+    assert "unreachable" in info["reason"]
+    assert info["objects_left"] == 1
 
 
-def test_an_object_pushed_out_of_the_workspace_fails_the_slide():
-    env = _lite_env()
-    try:
-        edge = env.config.workspace.half - 0.024  # the cube's centre 2.4 cm inside the edge
-        specs = [ObjectSpec("cube", (edge, 0.0, 0.0)), ObjectSpec("cube", (-0.1, -0.1, 0.0))]
-        env.reset(seed=0, options={"specs": specs})
-        row, col = _pixel(env, edge - 0.045, 0.0)
-        _, value, terminated, _, info = env.step(Action(RIGHT_SLIDE, 0, row, col))
-        assert info["lost"] == 1 and info["objects_removed"] == 1, info["reason"]
-        assert info["changed"] and value == 0.0 and not terminated
-        assert "left the workspace" in info["reason"]
-        assert info["objects_left"] == 1
-    finally:
-        env.close()
+def test_an_object_pushed_out_of_the_workspace_fails_the_slide(lite_env):
+    env = lite_env()
+    edge = env.config.workspace.half - 0.024  # the cube's centre 2.4 cm inside the edge
+    specs = [ObjectSpec("cube", (edge, 0.0, 0.0)), ObjectSpec("cube", (-0.1, -0.1, 0.0))]
+    env.reset(seed=0, options={"specs": specs})
+    row, col = _pixel(env, edge - 0.045, 0.0)
+    _, value, terminated, _, info = env.step(Action(RIGHT_SLIDE, 0, row, col))
+    assert info["lost"] == 1 and info["objects_removed"] == 1, info["reason"]
+    assert info["changed"] and value == 0.0 and not terminated
+    assert "left the workspace" in info["reason"]
+    assert info["objects_left"] == 1
 
 
 @pytest.mark.parametrize("rail_height", [0.02, 0.0])
-def test_the_rail_keeps_clutter_out_of_the_shoulders_circle(rail_height):
-    env = _lite_env(rail_height=rail_height)
-    try:
-        edge = -(env.config.workspace.half - 0.024)  # 2.4 cm inside the robot-side edge
-        specs = [ObjectSpec("cube", (edge, 0.0, 0.0)), ObjectSpec("cube", (0.1, -0.1, 0.0))]
-        env.reset(seed=0, options={"specs": specs})
-        row, col = _pixel(env, edge + 0.045, 0.0)
-        _, _, _, _, info = env.step(Action(LEFT_SLIDE, 0, row, col))  # pushes toward -x
-        assert info["changed"], info["reason"]
-        if rail_height == 0.0:
-            assert info["lost"] == 1  # off the belt's edge, toward the robot's base
-            return
-        assert info["lost"] == 0 and info["objects_left"] == 2, info["reason"]
-        cube = env.cell.objects()[0]
-        low_x = p.getAABB(cube, physicsClientId=env.cell.client)[0][0]
-        inner_face = env.config.workspace.origin_world[0] - env.config.workspace.half
-        assert low_x >= inner_face - 0.003
-        assert env.cell.rail in env.cell.obstacles()
-    finally:
-        env.close()
+def test_the_rail_keeps_clutter_out_of_the_shoulders_circle(rail_height, lite_env):
+    env = lite_env(rail_height=rail_height)
+    edge = -(env.config.workspace.half - 0.024)  # 2.4 cm inside the robot-side edge
+    specs = [ObjectSpec("cube", (edge, 0.0, 0.0)), ObjectSpec("cube", (0.1, -0.1, 0.0))]
+    env.reset(seed=0, options={"specs": specs})
+    row, col = _pixel(env, edge + 0.045, 0.0)
+    _, _, _, _, info = env.step(Action(LEFT_SLIDE, 0, row, col))  # pushes toward -x
+    assert info["changed"], info["reason"]
+    if rail_height == 0.0:
+        assert info["lost"] == 1  # off the belt's edge, toward the robot's base
+        return
+    assert info["lost"] == 0 and info["objects_left"] == 2, info["reason"]
+    cube = env.cell.objects()[0]
+    low_x = p.getAABB(cube, physicsClientId=env.cell.client)[0][0]
+    inner_face = env.config.workspace.origin_world[0] - env.config.workspace.half
+    assert low_x >= inner_face - 0.003
+    assert env.cell.rail in env.cell.obstacles()
 
 
 def test_the_beam_sees_an_object_against_the_rail_but_not_the_rail():
@@ -198,17 +197,14 @@ def test_the_beam_sees_an_object_against_the_rail_but_not_the_rail():
         cell.close()
 
 
-def test_no_change_limit_truncates():
-    env = _lite_env(no_change_limit=2)
-    try:
-        env.reset(seed=0, options={"specs": [ObjectSpec("cube", (0.1, 0.1, 0.0))]})
-        row, col = _pixel(env, -0.1, -0.1)
-        *_, terminated, truncated, info = env.step(Action(GRASP, 0, row, col))
-        assert not terminated and not truncated and not info["changed"]
-        *_, terminated, truncated, info = env.step(Action(GRASP, 0, row, col))
-        assert truncated and not terminated
-    finally:
-        env.close()
+def test_no_change_limit_truncates(lite_env):
+    env = lite_env(no_change_limit=2)
+    env.reset(seed=0, options={"specs": [ObjectSpec("cube", (0.1, 0.1, 0.0))]})
+    row, col = _pixel(env, -0.1, -0.1)
+    *_, terminated, truncated, info = env.step(Action(GRASP, 0, row, col))
+    assert not terminated and not truncated and not info["changed"]
+    *_, terminated, truncated, info = env.step(Action(GRASP, 0, row, col))
+    assert truncated and not terminated
 
 
 def test_action_cap_truncates():

@@ -5,7 +5,6 @@ import math
 
 import cv2
 import pytest
-import torch
 from typer.testing import CliRunner
 
 from gsctl.cli import app
@@ -18,9 +17,7 @@ from gsctl.evaluation import (
     evaluate,
     plan_jobs,
 )
-from gsctl.model.qnet import QNetwork
-from gsctl.results import read_csv, save_torch
-from gsctl.training import checkpoint_payload
+from gsctl.results import read_csv
 
 runner = CliRunner()
 CONTRACT_EPISODE = (
@@ -39,19 +36,12 @@ def _scenario(tmp_path, name, objects):
     return path
 
 
-def _checkpoint(tmp_path, config):
-    torch.manual_seed(0)
-    qnet = QNetwork(config.model, config.workspace.pixels)
-    path = tmp_path / "policy.pt"
-    save_torch(checkpoint_payload(config, qnet.state_dict(), {}, {}), path)
-    return path
-
-
 def test_contract_columns_come_first():
     assert list(EPISODE_COLUMNS[: len(CONTRACT_EPISODE)]) == CONTRACT_EPISODE
     assert ",".join(SUMMARY_COLUMNS[:6]) == CONTRACT_SUMMARY
 
 
+@pytest.mark.slow
 def test_heuristic_places_an_isolated_cube_in_one_action(tmp_path):
     path = _scenario(tmp_path, "lone-cube", [("cube", 0.03, -0.02)])
     (row,) = evaluate(PolicySpec("heuristic", lite()), plan_jobs([], [path], 1, 5))
@@ -59,6 +49,7 @@ def test_heuristic_places_an_isolated_cube_in_one_action(tmp_path):
     assert row["completed"] and row["success_rate"] == 1.0 and row["end"] == "cleared"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy", ["random", "heuristic"])
 def test_policies_write_both_csv_files_with_values_in_range(tmp_path, policy):
     scene = _scenario(
@@ -100,9 +91,10 @@ def test_same_seed_gives_identical_episodes_with_one_or_two_workers():
     assert not math.isnan(first[0]["success_rate"])
 
 
-def test_record_and_heatmaps_of_a_learned_policy(tmp_path):
+@pytest.mark.slow
+def test_record_and_heatmaps_of_a_learned_policy(tmp_path, write_checkpoint):
     config = smoke()
-    ckpt = _checkpoint(tmp_path, config)
+    ckpt = write_checkpoint(tmp_path / "policy.pt", config)
     scene = _scenario(tmp_path, "two", [("cube", -0.08, 0.0), ("cuboid", 0.08, 0.05)])
     video, pictures = tmp_path / "ep.mp4", tmp_path / "maps"
     result = runner.invoke(
@@ -120,9 +112,10 @@ def test_record_and_heatmaps_of_a_learned_policy(tmp_path):
     assert frames > 1
 
 
-def test_test_time_learning_updates_within_an_episode_only(tmp_path):
+@pytest.mark.slow
+def test_test_time_learning_updates_within_an_episode_only(tmp_path, write_checkpoint):
     config = smoke()
-    ckpt = _checkpoint(tmp_path, config)
+    ckpt = write_checkpoint(tmp_path / "policy.pt", config)
     before = ckpt.read_bytes()
     scene = _scenario(tmp_path, "pair", [("cube", -0.08, 0.0), ("cylinder", 0.08, 0.05)])
     spec = PolicySpec("learned", config, checkpoint=str(ckpt), learn=True)
@@ -145,9 +138,10 @@ def _eval_scene(checkpoint, scene, out, *options: str):
     return runner.invoke(app, [*args, *options])
 
 
-def test_a_large_slide_margin_keeps_a_learned_policy_to_grasps(tmp_path):
+@pytest.mark.slow
+def test_a_large_slide_margin_keeps_a_learned_policy_to_grasps(tmp_path, write_checkpoint):
     config = smoke()
-    ckpt = _checkpoint(tmp_path, config)
+    ckpt = write_checkpoint(tmp_path / "policy.pt", config)
     scene = _scenario(tmp_path, "pair", [("cube", -0.08, 0.0), ("cylinder", 0.08, 0.05)])
     out = tmp_path / "out"
     result = _eval_scene(ckpt, scene, out, "--episodes", "2", "--slide-margin", "1e6")
@@ -160,9 +154,10 @@ def test_a_large_slide_margin_keeps_a_learned_policy_to_grasps(tmp_path):
     assert refused.exit_code != 0 and "--slide-margin" in refused.output
 
 
-def test_the_failed_grasp_limit_reaches_the_policy_and_run_json(tmp_path):
+@pytest.mark.slow
+def test_the_failed_grasp_limit_reaches_the_policy_and_run_json(tmp_path, write_checkpoint):
     config = smoke()
-    ckpt = _checkpoint(tmp_path, config)
+    ckpt = write_checkpoint(tmp_path / "policy.pt", config)
     scene = _scenario(tmp_path, "one", [("cube", 0.0, 0.0)])
     out = tmp_path / "out"
     result = _eval_scene(ckpt, scene, out, "--episodes", "1", "--slide-after-failed-grasps", "2")
@@ -180,6 +175,7 @@ def test_the_failed_grasp_limit_reaches_the_policy_and_run_json(tmp_path):
     assert refused.exit_code != 0 and "--slide-after-failed-grasps" in refused.output
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("option", "field", "attribute"),
     [
@@ -187,9 +183,11 @@ def test_the_failed_grasp_limit_reaches_the_policy_and_run_json(tmp_path):
         ("--avoid-failed-grasps", "avoid_failed_grasps", "failed"),
     ],
 )
-def test_an_evaluation_rule_reaches_the_policy_and_run_json(tmp_path, option, field, attribute):
+def test_an_evaluation_rule_reaches_the_policy_and_run_json(
+    tmp_path, write_checkpoint, option, field, attribute
+):
     config = smoke()
-    ckpt = _checkpoint(tmp_path, config)
+    ckpt = write_checkpoint(tmp_path / "policy.pt", config)
     scene = _scenario(tmp_path, "one", [("cube", 0.0, 0.0)])
     out = tmp_path / "out"
     result = _eval_scene(ckpt, scene, out, "--episodes", "1", option)
@@ -202,6 +200,7 @@ def test_an_evaluation_rule_reaches_the_policy_and_run_json(tmp_path, option, fi
     assert getattr(policy, attribute) is not None
 
 
+@pytest.mark.slow
 def test_packed_density_runs_random_packed_grids(tmp_path):
     out = tmp_path / "out"
     result = runner.invoke(

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -24,23 +23,16 @@ from gsctl.export import (
     sample_heightmaps,
 )
 from gsctl.model.qnet import QNetwork, argmax_action
-from gsctl.results import CheckpointError, save_torch
-from gsctl.training import checkpoint_payload
+from gsctl.results import CheckpointError
 
 TOLERANCE = 1e-4
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread() -> Iterator[None]:
-    """Smoke-sized networks run fastest on one thread, and a shared machine does not thrash."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def checkpoint(tmp_path_factory: pytest.TempPathFactory, write_checkpoint) -> Path:
     """A smoke-preset checkpoint with random (untrained) weights and moved BN statistics."""
     config = smoke()
     torch.manual_seed(3)
@@ -50,9 +42,7 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     color, height = sample_heightmaps(config.workspace.pixels, seed=5)
     with torch.no_grad():
         qnet(*qnet.preprocess(color, height))
-    path = tmp_path_factory.mktemp("ckpt") / "smoke.pt"
-    save_torch(checkpoint_payload(config, qnet.state_dict(), {}, {}), path)
-    return path
+    return write_checkpoint(tmp_path_factory.mktemp("ckpt") / "smoke.pt", config, qnet)
 
 
 @pytest.fixture(scope="module")

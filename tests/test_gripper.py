@@ -20,6 +20,8 @@ CUBE_MASS = 0.15
 CUBE_FRICTION = 0.6
 MAX_STEPS = 4000
 
+pytestmark = pytest.mark.slow  # every test drives the gripper in a PyBullet world
+
 
 @pytest.fixture(scope="module")
 def world():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action
 from gsctl.agents.heuristic import HeuristicPolicy
@@ -204,6 +205,7 @@ def _episode_actions(tmp_path, guard: bool, slide_after: int = 0) -> list[Action
     return actions
 
 
+@pytest.mark.slow
 def test_in_simulation_a_guarded_policy_stops_repeating_a_grasp_at_empty_belt(tmp_path):
     unguarded = _episode_actions(tmp_path, guard=False)
     assert len(unguarded) > 1 and len(set(unguarded)) == 1
@@ -211,6 +213,7 @@ def test_in_simulation_a_guarded_policy_stops_repeating_a_grasp_at_empty_belt(tm
     assert len(guarded) == len(unguarded) and len(set(guarded)) == len(guarded)
 
 
+@pytest.mark.slow
 def test_in_simulation_grasps_that_lift_nothing_lead_to_a_slide(tmp_path):
     actions = _episode_actions(tmp_path, guard=True, slide_after=2)
     kinds = [action.kind for action in actions]

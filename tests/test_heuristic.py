@@ -9,7 +9,6 @@ import pytest
 
 from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, action_direction, slide_direction
 from gsctl.agents.heuristic import OCCUPIED_M, HeuristicPolicy, RandomPolicy, find_blobs, segment
-from gsctl.agents.policy import Policy
 from gsctl.config import Config, lite, paper
 
 RED, BLUE, GREY = (200, 40, 40), (40, 60, 200), (128, 128, 128)
@@ -179,6 +178,19 @@ def test_random_policy_picks_occupied_pixels():
     assert 0 <= a.row < config.workspace.pixels and 0 <= a.col < config.workspace.pixels
 
 
-def test_policies_satisfy_the_protocol():
-    assert isinstance(HeuristicPolicy(lite()), Policy)
-    assert isinstance(RandomPolicy(lite()), Policy)
+def test_policies_choose_reproducibly_from_their_rng():
+    config = lite()
+    scene = Scene(config)
+    scene.box(0.05, 0.05, 0.05, 0.05, 0.05)
+    scene.box(-0.1, 0.0, 0.03, 0.08, 0.02)
+    heuristic = HeuristicPolicy(config)
+    chosen = {heuristic.act(scene.obs, np.random.default_rng(seed)).action for seed in range(5)}
+    assert len(chosen) == 1  # deterministic: the generator is not used
+
+    def draws(policy, seed: int) -> list:
+        rng = np.random.default_rng(seed)
+        return [policy.act(scene.obs, rng).action for _ in range(10)]
+
+    random = RandomPolicy(config)
+    assert draws(random, 3) == draws(RandomPolicy(config), 3)
+    assert draws(random, 3) != draws(random, 4)

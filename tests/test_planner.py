@@ -51,6 +51,7 @@ def _clear_of(client: int, arm: int, wall: int, q: np.ndarray, joints: list[int]
     return not p.getClosestPoints(arm, wall, 0.0, physicsClientId=client)
 
 
+@pytest.mark.slow
 def test_checker_sees_the_wall(world):
     client, arm, wall, checker, _, _ = world
     assert checker.is_valid(START)
@@ -61,6 +62,7 @@ def test_checker_sees_the_wall(world):
     assert p.getClosestPoints(arm, wall, 0.0, physicsClientId=client)
 
 
+@pytest.mark.slow
 def test_self_collision_detected(world):
     client, arm, wall, checker, _, _ = world
     assert checker.self_pairs, "non-adjacent link pairs must be checked"
@@ -71,6 +73,7 @@ def test_self_collision_detected(world):
     assert not p.getClosestPoints(arm, wall, MARGIN, physicsClientId=client)
 
 
+@pytest.mark.slow
 def test_straight_line_refuses_the_wall(world):
     _, _, _, checker, _, _ = world
     planner = StraightLinePlanner(checker.is_valid, RESOLUTION)
@@ -83,6 +86,7 @@ def test_straight_line_refuses_the_wall(world):
     np.testing.assert_allclose(path[-1], near)
 
 
+@pytest.mark.slow
 def test_ompl_path_is_collision_free(world):
     client, arm, wall, checker, lower, upper = world
     planner = OMPLPlanner(lower, upper, checker.is_valid, seed=3, resolution=RESOLUTION)
@@ -98,6 +102,7 @@ def test_ompl_path_is_collision_free(world):
     assert all(_clear_of(client, arm, wall, q, joints) for q in path)
 
 
+@pytest.mark.slow
 def test_ompl_is_deterministic_for_a_seed(world):
     _, _, _, checker, lower, upper = world
     paths = []
@@ -109,6 +114,7 @@ def test_ompl_is_deterministic_for_a_seed(world):
     np.testing.assert_array_equal(np.array(paths[0]), np.array(paths[1]))
 
 
+@pytest.mark.slow
 def test_a_search_ends_at_its_check_budget_however_slow_the_checks(world):
     _, _, _, checker, lower, upper = world
 
@@ -133,6 +139,7 @@ def test_a_search_ends_at_its_check_budget_however_slow_the_checks(world):
         np.testing.assert_array_equal(np.array(again), np.array(path))
 
 
+@pytest.mark.slow
 def test_ompl_refuses_invalid_goal(world):
     _, _, _, checker, lower, upper = world
     planner = OMPLPlanner(lower, upper, checker.is_valid, seed=0)
@@ -162,6 +169,7 @@ def test_make_planner_kinds():
         make_planner("prm", [-1], [1], ok)
 
 
+@pytest.mark.slow
 def test_ur5_plans_over_a_wall():
     from gsctl.config import lite
     from gsctl.sim.ur5 import PRACTICAL_LIMITS, Robot

@@ -6,18 +6,18 @@ import numpy as np
 import pytest
 
 from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Outcome, reward
-from gsctl.config import lite
 from gsctl.sim.cell import Cell
 from gsctl.sim.primitives import _Abort, _Motion, grasp, slide
 from gsctl.sim.shapes import SHAPES, ObjectSpec
 
 CUBE = SHAPES["cube"].footprint[0]
 
+pytestmark = pytest.mark.slow  # every test drives the simulated cell
+
 
 @pytest.fixture
-def config():
-    cfg = lite()
-    return cfg.with_overrides(sim={"planner": "straight"})
+def config(straight_lite):
+    return straight_lite
 
 
 @pytest.fixture

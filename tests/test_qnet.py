@@ -16,14 +16,7 @@ from gsctl.model.backbones import dense_lite, set_bn_folding
 from gsctl.model.fcn import ActionFCN
 from gsctl.model.qnet import QNetwork, _padded_size, argmax_action
 
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny networks: one thread is as fast and immune to a busy machine's thread contention."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def small_model(**changes) -> ModelConfig:

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
+import subprocess
+import sys
 from collections import Counter
 from pathlib import Path
 
@@ -13,21 +16,26 @@ import pybullet as p
 import pytest
 
 import gsctl
-from gsctl.config import DENSITIES, FINGER_THICKNESS_M, SimConfig, WorkspaceConfig
+from gsctl.config import DENSITIES, FINGER_THICKNESS_M, SimConfig, WorkspaceConfig, preset
 from gsctl.scenarios import (
     Scenario,
     ScenarioError,
-    bare_world,
-    check_scenario,
     complicated_scenarios,
     density_objects,
     load_scenario,
     packed_layout,
     random_clutter,
-    render_scenario,
-    settle,
 )
-from gsctl.sim.shapes import SHAPE_NAMES, SHAPES, ObjectSpec, footprint_corners, spawn_objects
+from gsctl.sim.cell import Cell
+from gsctl.sim.env import GraspSlideEnv
+from gsctl.sim.scenario_check import (
+    PANEL_GAP,
+    PANEL_PIXELS,
+    check_scenario,
+    render_scenario,
+    settled_cell,
+)
+from gsctl.sim.shapes import SHAPE_NAMES, SHAPES, ObjectSpec, footprint_corners
 
 WS = WorkspaceConfig(pixels=64)
 SIM = SimConfig()
@@ -64,7 +72,12 @@ def test_load_good_file(tmp_path):
         ObjectSpec("cube", (0.0, -0.05, 0.0), 0.0, None),
         ObjectSpec("cuboid", (0.1, 0.1, 0.01), 90.0, (0.9, 0.2, 0.2)),
     )
-    assert check_scenario(path, WS, SIM) == scenario
+
+
+@pytest.mark.slow
+def test_good_file_passes_the_check(tmp_path):
+    path = write(tmp_path, GOOD, "good.toml")
+    assert check_scenario(path, WS, SIM) == load_scenario(path)
 
 
 OBJ = '[[objects]]\nshape = "cube"\nposition = [0.0, 0.0]\n'
@@ -169,6 +182,15 @@ def test_bad_file_is_refused_naming_file_and_object(tmp_path, case):
         check_scenario(path, WS, SIM)
 
 
+def test_scenario_files_and_layouts_load_without_pybullet():
+    # A fresh interpreter: this test process may have pybullet loaded already.
+    code = "import gsctl.scenarios, sys; print('pybullet' in sys.modules)"
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60
+    )
+    assert result.stdout.strip() == "False"
+
+
 def test_missing_file_is_refused(tmp_path):
     with pytest.raises(ScenarioError, match="cannot read"):
         load_scenario(tmp_path / "nope.toml")
@@ -180,6 +202,7 @@ def test_footprint_exactly_at_the_edge_is_accepted(tmp_path):
     assert load_scenario(write(tmp_path, text)).objects[0].position[0] == half - 0.025
 
 
+@pytest.mark.slow
 def test_interpenetrating_objects_are_refused(tmp_path):
     text = 'name = "x"\n' + OBJ + '[[objects]]\nshape = "cube"\nposition = [0.03, 0.01]\n'
     path = write(tmp_path, text)
@@ -189,11 +212,13 @@ def test_interpenetrating_objects_are_refused(tmp_path):
     assert str(info.value).startswith(f"{path}: object 1 (cube) and object 2 (cube) interpenetrate")
 
 
+@pytest.mark.slow
 def test_touching_objects_are_accepted(tmp_path):
     text = 'name = "x"\n' + OBJ + '[[objects]]\nshape = "cube"\nposition = [0.05, 0.0]\n'
     check_scenario(write(tmp_path, text), WS, SIM)
 
 
+@pytest.mark.slow
 def test_object_that_falls_out_of_the_workspace_is_refused(tmp_path):
     # A pillar overhanging a cube at the +x edge topples over the edge.
     text = (
@@ -237,16 +262,18 @@ def _min_gaps(client: int, bodies: list[int]) -> list[float]:
     return gaps
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", complicated_scenarios(), ids=lambda f: f.stem)
 def test_complicated_file_is_a_settled_locked_case(path):
     scenario = check_scenario(path, WS, SIM)
     assert scenario.name and scenario.description
     assert 3 <= len(scenario.objects) <= 7
-    with bare_world(WS, SIM) as client:
-        bodies = spawn_objects(client, list(scenario.objects), WS)
+    with Cell(SIM, WS) as cell:
+        client = cell.client
+        bodies = cell.place(scenario.objects)
         gaps = _min_gaps(client, bodies)
         start = [p.getBasePositionAndOrientation(b, physicsClientId=client)[0] for b in bodies]
-        settle(client, bodies, SIM)
+        cell.bring_in()
         ox, oy, oz = WS.origin_world
         for index, (body, spec, before) in enumerate(
             zip(bodies, scenario.objects, start, strict=True), start=1
@@ -299,14 +326,16 @@ def test_random_clutter_uses_all_shapes_uniformly():
     assert min(counts.values()) >= 15 and max(counts.values()) <= 50
 
 
+@pytest.mark.slow
 def test_random_clutter_piles_up_without_starting_overlaps():
     specs = random_clutter(np.random.default_rng(11), 28, WS, SIM)
     # Staggered drop heights: objects start stacked above each other, not all at one height.
     assert max(s.position[2] for s in specs) > SIM.drop_height + 0.05
-    with bare_world(WS, SIM) as client:
-        bodies = spawn_objects(client, specs, WS)
+    with Cell(SIM, WS) as cell:
+        client = cell.client
+        bodies = cell.place(specs)
         assert min(_min_gaps(client, bodies), default=0.0) >= -SIM.scenario_penetration_tol
-        settle(client, bodies, SIM, max_steps=720)
+        cell.settle(max_steps=720)
         ox, oy, oz = WS.origin_world
         inside = stacked = 0
         for body in bodies:
@@ -332,15 +361,16 @@ def test_density_unknown():
         density_objects(np.random.default_rng(0), "huge")
 
 
+@pytest.mark.slow
 def test_render_scenario_writes_three_panels(tmp_path):
     out = tmp_path / "pics" / "scene.png"
     render_scenario(complicated_scenarios()[0], out, WS, SIM)
     image = cv2.imread(str(out))
     assert image is not None
     height, width, _ = image.shape
-    assert height == 320 and width > 3 * 320
+    assert height == PANEL_PIXELS and width > 3 * PANEL_PIXELS
     # The height panel (right) shows the objects in more than one colour of the map.
-    height_panel = image[:, -320:]
+    height_panel = image[:, -PANEL_PIXELS:]
     assert len(np.unique(height_panel.reshape(-1, 3), axis=0)) > 3
 
 
@@ -364,11 +394,13 @@ def test_packed_layout_is_reproducible_and_inside_the_workspace():
     assert len({specs[0].shape for specs in layouts}) >= 4
 
 
+@pytest.mark.slow
 def test_packed_grid_leaves_no_room_for_a_finger_and_stays_put():
     specs = packed_layout(np.random.default_rng(5), WS)
     grid = [s for s in specs if s.shape == specs[0].shape and s.yaw == specs[0].yaw]
-    with bare_world(WS, SIM) as client:
-        bodies = spawn_objects(client, specs, WS)
+    with Cell(SIM, WS) as cell:
+        client = cell.client
+        bodies = cell.place(specs)
         grid_bodies = bodies[: len(grid)]
         assert min(_min_gaps(client, bodies)) >= -SIM.scenario_penetration_tol
         # Every grid object has a neighbour nearer than a finger is thick.
@@ -381,7 +413,54 @@ def test_packed_grid_leaves_no_room_for_a_finger_and_stays_put():
             )
             assert nearest < FINGER_THICKNESS_M / 2
         start = [p.getBasePositionAndOrientation(b, physicsClientId=client)[0] for b in bodies]
-        settle(client, bodies, SIM)
+        cell.bring_in()
         for body, before in zip(bodies, start, strict=True):
             after = p.getBasePositionAndOrientation(body, physicsClientId=client)[0]
             assert math.dist(before[:2], after[:2]) < 0.005
+
+
+SAME_WORLD_FILES = {
+    "good": None,  # GOOD: a cuboid dropped from 1 cm, so settling moves something
+    "cube-grid": complicated_scenarios()[0],
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("feed", ["drop", "belt"])
+@pytest.mark.parametrize("case", sorted(SAME_WORLD_FILES))
+def test_checked_scene_is_the_scene_an_episode_starts_from(tmp_path, case, feed):
+    """What `gsctl scenario check` / `show` settle is exactly what the agent sees at reset."""
+    config = preset("lite")
+    config = dataclasses.replace(config, sim=dataclasses.replace(config.sim, feed=feed))
+    ws, sim = config.workspace, config.sim
+    path = SAME_WORLD_FILES[case] or write(tmp_path, GOOD, "good.toml")
+    scenario = check_scenario(path, ws, sim)
+    with settled_cell(scenario, ws, sim) as cell:
+        checked_color, checked_height = cell.observe()
+        checked_poses = [
+            p.getBasePositionAndOrientation(b, physicsClientId=cell.client) for b in cell.objects()
+        ]
+    picture = tmp_path / "scene.png"
+    render_scenario(path, picture, ws, sim)
+
+    env = GraspSlideEnv(config)
+    try:
+        obs, info = env.reset(seed=5, options={"scenario": str(path)})
+        poses = [
+            p.getBasePositionAndOrientation(b, physicsClientId=env.cell.client)
+            for b in env.cell.objects()
+        ]
+    finally:
+        env.close()
+    assert info["objects_left"] == len(scenario.objects)
+    assert poses == checked_poses
+    np.testing.assert_array_equal(obs["height"], checked_height)
+    np.testing.assert_array_equal(obs["color"], checked_color)
+    # The picture's colour-heightmap panel (the middle one) is the reset's observation.
+    image = cv2.cvtColor(cv2.imread(str(picture)), cv2.COLOR_BGR2RGB)
+    left = image.shape[1] - 2 * PANEL_PIXELS - PANEL_GAP
+    panel = image[:, left : left + PANEL_PIXELS]
+    size = (PANEL_PIXELS, PANEL_PIXELS)
+    np.testing.assert_array_equal(
+        panel, cv2.resize(obs["color"], size, interpolation=cv2.INTER_NEAREST)
+    )

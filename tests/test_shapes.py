@@ -103,12 +103,14 @@ def test_mass_is_wood_like(name):
     assert 600.0 <= density <= 700.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SHAPE_NAMES)
 def test_aabb_at_yaw0_matches_footprint_and_height(world, name):
     body = create_shape(world, name, BASE, 0.0, DEFAULT_COLORS[name])
     assert_aabb(world, body, BASE, EXPECTED_SIZE[name])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SHAPE_NAMES)
 def test_yaw90_swaps_extents(world, name):
     body = create_shape(world, name, BASE, 90.0, DEFAULT_COLORS[name])
@@ -116,6 +118,7 @@ def test_yaw90_swaps_extents(world, name):
     assert_aabb(world, body, BASE, (fy, fx, h))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["half_cylinder", "triangular_prism"])
 def test_convex_hull_surface_is_nominal(world, name):
     """The margin-padded hull surface (what collides and what rays see) has the nominal size."""
@@ -133,12 +136,14 @@ def test_convex_hull_surface_is_nominal(world, name):
     assert hit[3][0] == pytest.approx(fx / 2.0, abs=5e-4)
 
 
+@pytest.mark.slow
 def test_half_cylinder_profile(world):
     create_shape(world, "half_cylinder", (0.0, 0.0, 0.0), 0.0, DEFAULT_COLORS["half_cylinder"])
     # Flat face down, curved top: the height falls off across y like a circle of r 2.5 cm.
     assert ray_height(world, 0.03, 0.02) == pytest.approx(math.sqrt(0.025**2 - 0.02**2), abs=1e-3)
 
 
+@pytest.mark.slow
 def test_triangular_prism_profile(world):
     create_shape(
         world, "triangular_prism", (0.0, 0.0, 0.0), 0.0, DEFAULT_COLORS["triangular_prism"]
@@ -148,6 +153,7 @@ def test_triangular_prism_profile(world):
     assert ray_height(world, 0.0, 0.024) < 0.005
 
 
+@pytest.mark.slow
 def test_l_block_corner_at_minus_x_minus_y(world):
     create_shape(world, "l_block", (0.0, 0.0, 0.0), 0.0, DEFAULT_COLORS["l_block"])
     assert ray_height(world, -0.03, -0.03) == pytest.approx(0.05, abs=1e-6)  # the corner
@@ -156,6 +162,7 @@ def test_l_block_corner_at_minus_x_minus_y(world):
     assert ray_height(world, 0.02, 0.02) is None  # the open quadrant at (+x, +y)
 
 
+@pytest.mark.slow
 def test_t_block_stem_toward_minus_y(world):
     create_shape(world, "t_block", (0.0, 0.0, 0.0), 0.0, DEFAULT_COLORS["t_block"])
     assert ray_height(world, 0.0, -0.03) == pytest.approx(0.05, abs=1e-6)  # stem
@@ -165,6 +172,7 @@ def test_t_block_stem_toward_minus_y(world):
     assert ray_height(world, 0.03, -0.03) is None
 
 
+@pytest.mark.slow
 def test_arch_tunnel_runs_along_y(world):
     create_shape(world, "arch", (0.0, 0.0, 0.0), 0.0, DEFAULT_COLORS["arch"])
     z = 0.01
@@ -182,6 +190,7 @@ def test_arch_tunnel_runs_along_y(world):
     assert leg[0] >= 0 and tunnel_floor[0] < 0
 
 
+@pytest.mark.slow
 def test_dynamics_friction_and_mass(world):
     for name in SHAPE_NAMES:
         body = create_shape(world, name, (0.0, 0.0, 0.0), 0.0, DEFAULT_COLORS[name])
@@ -200,11 +209,13 @@ def test_default_colors_distinct():
             assert np.abs(np.subtract(a, b)).max() > 0.1
 
 
+@pytest.mark.slow
 def test_unknown_shape_raises(world):
     with pytest.raises(ValueError, match="unknown shape 'sphere'.*cube"):
         create_shape(world, "sphere", (0.0, 0.0, 0.0), 0.0, (1.0, 0.0, 0.0))
 
 
+@pytest.mark.slow
 def test_all_shapes_rest_on_a_plane(world):
     p.setGravity(0.0, 0.0, -9.81, physicsClientId=world)
     plane = p.createCollisionShape(p.GEOM_BOX, halfExtents=(2.0, 2.0, 0.05), physicsClientId=world)
@@ -229,6 +240,7 @@ def test_all_shapes_rest_on_a_plane(world):
         np.testing.assert_allclose(center[:2], (0.2 * i, 0.0), atol=2e-3, err_msg=name)
 
 
+@pytest.mark.slow
 def test_spawn_objects_uses_workspace_frame(world):
     ws = WorkspaceConfig()
     specs = [

@@ -48,6 +48,7 @@ def test_log_columns_keep_the_contract():
     assert list(EPISODE_COLUMNS[: len(CONTRACT_EPISODE_COLUMNS)]) == CONTRACT_EPISODE_COLUMNS
 
 
+@pytest.mark.slow
 def test_smoke_train_writes_every_file(tmp_path):
     run = tmp_path / "run"
     result = runner.invoke(
@@ -125,6 +126,7 @@ def test_smoke_train_writes_every_file(tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_resume_continues_with_the_runs_own_preset(tmp_path):
     run = tmp_path / "run"
     args = ["train", "--preset", "smoke", "--episodes", "1", "--run-dir", str(run), "--quiet"]
@@ -180,6 +182,7 @@ def test_sigkilled_run_resumes_without_gaps(tmp_path):
     assert eps == sorted(eps, reverse=True)
 
 
+@pytest.mark.slow
 def test_init_warm_starts_a_new_run_from_a_shipped_checkpoint(tmp_path):
     import torch
 
@@ -202,6 +205,7 @@ def test_init_warm_starts_a_new_run_from_a_shipped_checkpoint(tmp_path):
     assert stored["train"]["init"] == str(shipped)
 
 
+@pytest.mark.slow
 def test_init_refuses_a_checkpoint_of_another_network(tmp_path):
     first = tmp_path / "first"
     args = ["train", "--preset", "smoke", "--episodes", "1", "--run-dir", str(first), "--quiet"]
@@ -232,6 +236,7 @@ def test_mixed_densities_draw_each_clutter_size_from_the_episode_seed(tmp_path):
     assert "Traceback" not in result.output and not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_packed_fraction_draws_packed_grids_from_the_episode_seed(tmp_path):
     packed = smoke().with_overrides(train={"packed_fraction": 0.3})
     options = [episode_options(packed, seed) for seed in range(400)]

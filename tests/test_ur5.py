@@ -3,26 +3,19 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pybullet as p
 import pytest
 
 from gsctl.config import SimConfig, WorkspaceConfig
+from gsctl.sim.cell import GRAVITY
 from gsctl.sim.gripper import FINGER_JOINTS
-from gsctl.sim.ur5 import (
-    ARM_JOINTS,
-    DH,
-    JOINT_LIMITS,
-    JOINT_SPEEDS,
-    PRACTICAL_LIMITS,
-    Robot,
-    fk,
-    ik,
-    nearest,
-    robot_urdf,
-    write_robot_urdf,
-)
+from gsctl.sim.kinematics import DH, JOINT_LIMITS, JOINT_SPEEDS, PRACTICAL_LIMITS, fk, ik, nearest
+from gsctl.sim.ur5 import Robot
+from gsctl.sim.urdf import ARM_JOINTS, robot_urdf, write_robot_urdf
 
 SIM = SimConfig()
 WS = WorkspaceConfig()
@@ -40,7 +33,7 @@ def _rotation_angle(a: np.ndarray, b: np.ndarray) -> float:
 @pytest.fixture(scope="module")
 def world():
     client = p.connect(p.DIRECT)
-    p.setGravity(0, 0, -9.81, physicsClientId=client)
+    p.setGravity(0, 0, GRAVITY, physicsClientId=client)
     p.setTimeStep(SIM.time_step, physicsClientId=client)
     robot = Robot(client, SIM, WS)
     yield client, robot
@@ -70,6 +63,7 @@ def test_fk_at_zero_is_the_stretched_arm():
     np.testing.assert_allclose(T[:3, 3], expected, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_pybullet_flange_matches_dh_fk(world):
     client, robot = world
     rng = np.random.default_rng(0)
@@ -82,6 +76,7 @@ def test_pybullet_flange_matches_dh_fk(world):
         assert _rotation_angle(actual[:3, :3], expected[:3, :3]) < 1e-4
 
 
+@pytest.mark.slow
 def test_base_stands_at_belt_height(robot):
     np.testing.assert_allclose(robot.base_pose[:3, 3], [0.0, 0.0, BELT_Z])
     # The pedestal reaches the floor.
@@ -136,6 +131,7 @@ def test_nearest_wraps_toward_reference_and_respects_limits():
     assert np.all(edge <= JOINT_LIMITS[:, 1]) and np.all(edge >= JOINT_LIMITS[:, 0])
 
 
+@pytest.mark.slow
 def test_ik_tool_covers_the_workspace(robot):
     rng = np.random.default_rng(2)
     origin = np.asarray(WS.origin_world)
@@ -156,6 +152,7 @@ def test_ik_tool_covers_the_workspace(robot):
                 assert abs(R[:, 0] @ jaw) > math.cos(ANGLE_TOL)
 
 
+@pytest.mark.slow
 def test_ik_tool_prefers_the_solution_near_the_reference(robot):
     target = np.asarray(WS.origin_world) + [0.05, 0.05, 0.1]
     q1 = robot.ik_tool(target, 0.3, q_ref=robot.home_q)
@@ -164,6 +161,7 @@ def test_ik_tool_prefers_the_solution_near_the_reference(robot):
     assert robot.ik_tool([2.0, 0.0, BELT_Z], 0.0) is None
 
 
+@pytest.mark.slow
 def test_home_pose_keeps_the_arm_out_of_the_workspace_view(robot):
     ox, oy, _ = WS.origin_world
     margin = 0.05
@@ -176,6 +174,7 @@ def test_home_pose_keeps_the_arm_out_of_the_workspace_view(robot):
     assert robot.tool_position()[2] > BELT_Z + 0.15
 
 
+@pytest.mark.slow
 def test_joint_and_link_indices(robot):
     names = [
         p.getJointInfo(robot.body, j, physicsClientId=robot.client)[1].decode()
@@ -192,6 +191,7 @@ def test_joint_and_link_indices(robot):
     assert set(robot.finger_joints) < set(robot.link_ids_for_collision)
 
 
+@pytest.mark.slow
 def test_move_joints_reaches_the_goal_at_the_scaled_rated_speed(world, robot):
     client, _ = world
     goal = robot.ik_tool(np.asarray(WS.origin_world) + [0.0, 0.0, 0.15], 0.0)
@@ -206,12 +206,14 @@ def test_move_joints_reaches_the_goal_at_the_scaled_rated_speed(world, robot):
     assert np.max(peak / limit) > 0.9
 
 
+@pytest.mark.slow
 def test_move_joints_reports_failure_when_out_of_steps(world, robot):
     client, _ = world
     goal = robot.home_q + np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     assert not robot.move_joints(goal, _stepper(client), 20)
 
 
+@pytest.mark.slow
 def test_move_linear_follows_a_straight_line(world, robot):
     client, _ = world
     start = np.asarray(WS.origin_world) + [0.1, -0.1, 0.2]
@@ -228,6 +230,7 @@ def test_move_linear_follows_a_straight_line(world, robot):
     assert abs(robot.tool_yaw() % math.pi - 0.5) < 0.01
 
 
+@pytest.mark.slow
 def test_move_linear_turns_the_jaws_on_the_spot(world, robot):
     client, _ = world
     spot = np.asarray(WS.origin_world) + [0.0, 0.1, 0.1]
@@ -239,6 +242,7 @@ def test_move_linear_turns_the_jaws_on_the_spot(world, robot):
     assert abs((robot.tool_yaw() - 1.0 + math.pi / 2) % math.pi - math.pi / 2) < 0.01
 
 
+@pytest.mark.slow
 def test_move_linear_refuses_an_unreachable_line_without_moving(world, robot):
     client, _ = world
     q0 = robot.q()
@@ -247,6 +251,7 @@ def test_move_linear_refuses_an_unreachable_line_without_moving(world, robot):
     np.testing.assert_allclose(robot.q(), q0)
 
 
+@pytest.mark.slow
 def test_move_linear_stops_on_excessive_force(world, robot):
     client, _ = world
     top = BELT_Z + 0.05
@@ -282,3 +287,12 @@ def test_urdf_is_generated_from_the_dh_parameters(tmp_path):
     assert other != first
     with pytest.raises(ValueError, match="pedestal"):
         robot_urdf(-0.1, SIM)
+
+
+def test_kinematics_module_does_not_import_pybullet():
+    # A fresh interpreter: this test process has pybullet loaded already.
+    code = "import gsctl.sim.kinematics, sys; print('pybullet' in sys.modules)"
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60
+    )
+    assert result.stdout.strip() == "False"

@@ -7,15 +7,16 @@ no learning) and, by far, `RandomPolicy`.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, slide_direction
+from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, Outcome, slide_direction
 from gsctl.agents.clearance import FINGER_CLEARANCE_M
-from gsctl.agents.policy import Decision, GuardedPolicy, NullActionGuard, Observation
+from gsctl.agents.policy import Decision, Observation
+from gsctl.agents.rules import Rule
 from gsctl.config import (
     ACTION_NAMES,
     FINGER_THICKNESS_M,
@@ -198,7 +199,7 @@ def find_blobs(
     return labels, blobs
 
 
-class HeuristicPolicy(GuardedPolicy):
+class HeuristicPolicy:
     """Hand-written grasp-or-slide strategy from the heightmaps alone (no learning).
 
     Strategy:
@@ -227,19 +228,30 @@ class HeuristicPolicy(GuardedPolicy):
         4. When nothing qualifies, grasp the highest object across its
            narrowest width.
 
-    With a `guard`, the first action of this order that the guard does not rule out is
-    taken (the first of all when it rules out every one).
+    With `rules` (those of gsctl.agents.rules that apply to candidate lists: the guard),
+    the first action of this order that no rule forbids is taken (the first of all when
+    they forbid every one).
 
     Args:
         config: The run's configuration (workspace grid, rotations, grasp depth, slide length).
-        guard: a NullActionGuard shared with the evaluation loop, or None.
+        rules: evaluation rules with `Rule.candidates` (their `forbids` is asked).
     """
 
-    def __init__(self, config: Config, guard: NullActionGuard | None = None) -> None:
+    def __init__(self, config: Config, rules: Sequence[Rule] = ()) -> None:
         self.config = config
         self.rotations = config.model.rotations
         self.pixel_size = config.workspace.pixel_size
-        self.guard = guard
+        self.rules = list(rules)
+
+    def start_episode(self) -> None:
+        """A new scene: the rules forget."""
+        for rule in self.rules:
+            rule.reset()
+
+    def record_outcome(self, action: Action, outcome: Outcome) -> None:
+        """Show the rules what the executed action did."""
+        for rule in self.rules:
+            rule.observe(action, outcome)
 
     def act(self, obs: Observation, rng: np.random.Generator) -> Decision:
         """The heuristic's action for one observation (deterministic; rng unused)."""
@@ -247,7 +259,7 @@ class HeuristicPolicy(GuardedPolicy):
         for action in self.candidates(obs):
             if first is None:
                 first = action
-            if self.guard is None or not self.guard.forbids(action):
+            if not any(rule.forbids(action) for rule in self.rules):
                 return Decision(action, math.nan, explored=False)
         return Decision(first, math.nan, explored=False)
 
@@ -395,6 +407,12 @@ class RandomPolicy:
 
     def __init__(self, config: Config) -> None:
         self.rotations = config.model.rotations
+
+    def start_episode(self) -> None:
+        """Nothing to forget: every action is drawn afresh."""
+
+    def record_outcome(self, action: Action, outcome: Outcome) -> None:
+        """Outcomes do not change the draw."""
 
     def act(self, obs: Observation, rng: np.random.Generator) -> Decision:
         """A random action at a random occupied pixel."""

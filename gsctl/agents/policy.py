@@ -22,12 +22,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Protocol
 
 import numpy as np
 
-from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action
-from gsctl.config import ACTION_NAMES, Config, TrainConfig
+from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, Outcome
+from gsctl.config import ACTION_NAMES
 
 Observation = Mapping[str, np.ndarray]
 """An observation: {"color": (H, W, 3) uint8, "height": (H, W) float32 metres}."""
@@ -45,25 +45,20 @@ class Decision:
     """The epsilon branch chose the action kind at random."""
 
 
-@runtime_checkable
 class Policy(Protocol):
-    """Anything that maps an observation to a decision."""
+    """What the rollout loop drives: a new episode, a decision, the outcome it had."""
+
+    def start_episode(self) -> None:
+        """A new scene: forget anything remembered of the last episode."""
+        ...
 
     def act(self, obs: Observation, rng: np.random.Generator) -> Decision:
         """Choose one action for `obs`, drawing any randomness from `rng`."""
         ...
 
-
-def epsilon_at(episode: int, cfg: TrainConfig) -> float:
-    """Exploration probability of a 0-based episode.
-
-    Linear from `cfg.epsilon_start` at episode 0 to `cfg.epsilon_end` at
-    `cfg.epsilon_decay_episodes`, constant after.
-    """
-    if cfg.epsilon_decay_episodes <= 0:
-        return cfg.epsilon_end
-    fraction = min(max(episode, 0) / cfg.epsilon_decay_episodes, 1.0)
-    return cfg.epsilon_start + (cfg.epsilon_end - cfg.epsilon_start) * fraction
+    def record_outcome(self, action: Action, outcome: Outcome) -> None:
+        """See what the executed action did."""
+        ...
 
 
 def _argmax(maps: np.ndarray) -> tuple[int, ...]:
@@ -149,121 +144,33 @@ def epsilon_greedy(q: np.ndarray, epsilon: float, rng: np.random.Generator) -> D
     return Decision(action, value, explored=False)
 
 
-class LearnerPolicy:
-    """A learner seen as a `Policy` at a fixed epsilon (0: greedy, for evaluation).
+class Actor(Protocol):
+    """A learner as the loops see it: epsilon-greedy decisions over its Q maps."""
+
+    def act(self, obs: Observation, epsilon: float, rng: np.random.Generator) -> Decision:
+        """An epsilon-greedy decision for `obs`."""
+        ...
+
+
+class EpsilonGreedyPolicy:
+    """A learner acting epsilon-greedily at a fixed epsilon (training sets one per episode).
 
     Args:
-        learner: Anything with `.act(obs, epsilon, rng) -> Decision` (GSLearner,
+        learner: anything with `.act(obs, epsilon, rng) -> Decision` (GSLearner,
             SupervisedLearner).
-        epsilon: Exploration probability.
+        epsilon: exploration probability.
     """
 
-    def __init__(self, learner, epsilon: float = 0.0) -> None:
+    def __init__(self, learner: Actor, epsilon: float) -> None:
         self.learner = learner
         self.epsilon = epsilon
+
+    def start_episode(self) -> None:
+        """Nothing to forget: the learner's state is its own."""
 
     def act(self, obs: Observation, rng: np.random.Generator) -> Decision:
         """The learner's epsilon-greedy decision."""
         return self.learner.act(obs, self.epsilon, rng)
 
-
-class NullActionGuard:
-    """Keeps a greedy policy from repeating an action that changed nothing.
-
-    A deterministic policy that sees the same heightmap again chooses the same action
-    again, and an action that changed nothing leaves the same heightmap: without a memory
-    the episode loops until it is cut off for lack of change. The physics repeats itself
-    closely enough that such an action does nothing again on an unchanged scene, so until
-    the scene changes the guard rules it out, with every position of the same kind and
-    rotation within `radius_px` (a grasp also at the opposite rotation, the same jaw
-    pose). Any change of the scene clears the memory: on a new scene every action is
-    worth trying again.
-
-    Args:
-        rotations: R, the number of rotations of the Q maps.
-        radius_px: radius of the ruled-out disc around each remembered action, pixels.
-    """
-
-    def __init__(self, rotations: int, radius_px: float) -> None:
-        self.rotations = rotations
-        self.radius_px = radius_px
-        self.blocked: list[Action] = []
-
-    def reset(self) -> None:
-        """Forget everything (a new episode)."""
-        self.blocked.clear()
-
-    def record(self, action: Action, changed: bool) -> None:
-        """Note an executed action and whether it changed the scene."""
-        if changed:
-            self.blocked.clear()
-        else:
-            self.blocked.append(action)
-
-    def _rotations_of(self, action: Action) -> set[int]:
-        same = {action.rotation}
-        if action.kind == GRASP and self.rotations % 2 == 0:
-            same.add((action.rotation + self.rotations // 2) % self.rotations)
-        return same
-
-    def forbids(self, action: Action) -> bool:
-        """Whether `action` is ruled out on the current (unchanged) scene."""
-        for done in self.blocked:
-            if action.kind != done.kind or action.rotation not in self._rotations_of(done):
-                continue
-            if (action.row - done.row) ** 2 + (action.col - done.col) ** 2 <= self.radius_px**2:
-                return True
-        return False
-
-    def mask(self, q: np.ndarray) -> np.ndarray:
-        """(3, R, H, W) Q maps with the ruled-out actions at -inf (a copy; `q` itself when
-        nothing is ruled out, or when everything would be)."""
-        _check_maps(q)
-        if not self.blocked:
-            return q
-        rows, cols = np.ogrid[: q.shape[2], : q.shape[3]]
-        masked = q.copy()
-        for done in self.blocked:
-            disc = (rows - done.row) ** 2 + (cols - done.col) ** 2 <= self.radius_px**2
-            for rotation in self._rotations_of(done):
-                masked[done.kind, rotation][disc] = -np.inf
-        return masked if np.isfinite(masked).any() else q
-
-
-class GuardedPolicy:
-    """What a policy with an optional `guard` (NullActionGuard or None) tells it; the
-    evaluation loop calls these around every episode and action."""
-
-    guard: NullActionGuard | None = None
-
-    def start_episode(self) -> None:
-        """A new scene: the guard forgets."""
-        if self.guard is not None:
-            self.guard.reset()
-
-    def record_outcome(
-        self, action: Action, changed: bool, grasped: bool = False, placed: bool = False
-    ) -> None:
-        """Tell the guard what the executed action did (`grasped`: a grasp lifted an
-        object, `placed`: it reached the basket; policies that remember failed grasps
-        use them)."""
-        if self.guard is not None:
-            self.guard.record(action, changed)
-
-
-def _action_memory(config: Config) -> NullActionGuard:
-    """A NullActionGuard over `config`'s rotations and `eval.guard_radius_m`."""
-    return NullActionGuard(
-        config.model.rotations, config.eval.guard_radius_m / config.workspace.pixel_size
-    )
-
-
-def guard_for(config: Config) -> NullActionGuard | None:
-    """The guard `config.eval` asks for (None when `eval.guard` is off)."""
-    return _action_memory(config) if config.eval.guard else None
-
-
-def failed_grasp_memory(config: Config) -> NullActionGuard | None:
-    """The memory of grasps that placed nothing `config.eval` asks for (None when
-    `eval.avoid_failed_grasps` is off); it rules out the same positions as the guard."""
-    return _action_memory(config) if config.eval.avoid_failed_grasps else None
+    def record_outcome(self, action: Action, outcome: Outcome) -> None:
+        """Outcomes reach the learner through its update, not here."""

@@ -32,9 +32,10 @@ import pybullet as p
 from gsctl.config import SimConfig, WorkspaceConfig
 from gsctl.sim.camera import HeightmapSensor
 from gsctl.sim.gripper import TOOL_LENGTH
+from gsctl.sim.kinematics import DH, PRACTICAL_LIMITS, dh_frame, ik, nearest, tool_rotation
 from gsctl.sim.planner import CollisionChecker
 from gsctl.sim.shapes import ObjectSpec, spawn_objects
-from gsctl.sim.ur5 import DH, PRACTICAL_LIMITS, Robot, ik, nearest, tool_rotation
+from gsctl.sim.ur5 import Robot
 
 GRAVITY = -9.81
 """World gravity along z, m/s^2."""
@@ -81,23 +82,6 @@ class Box:
         return bool(
             self.low[0] <= point[0] <= self.high[0] and self.low[1] <= point[1] <= self.high[1]
         )
-
-
-def dh_frame(q: Sequence[float], frames: int) -> np.ndarray:
-    """(4, 4) pose of DH frame `frames` (0 = base, 6 = flange) in the arm's base frame."""
-    pose = np.eye(4)
-    for i in range(frames):
-        ct, st = math.cos(q[i]), math.sin(q[i])
-        ca, sa = math.cos(DH.alpha[i]), math.sin(DH.alpha[i])
-        pose = pose @ np.array(
-            [
-                [ct, -st * ca, st * sa, DH.a[i] * ct],
-                [st, ct * ca, -ct * sa, DH.a[i] * st],
-                [0.0, sa, ca, DH.d[i]],
-                [0.0, 0.0, 0.0, 1.0],
-            ]
-        )
-    return pose
 
 
 class Cell:
@@ -441,13 +425,33 @@ class Cell:
 
         With `sim.feed == "drop"` they appear at their scene poses (drop heights included);
         with `"belt"` they appear `sim.feed_distance` upstream and ride in on the belt until
-        the IR beam is broken or they have travelled that distance.
+        the IR beam is broken or they have travelled that distance. The same as `place`
+        followed by `bring_in`.
 
         Args:
             specs: objects in workspace-frame poses.
 
         Returns:
             The new body ids.
+        """
+        bodies = self.place(specs)
+        self.bring_in()
+        return bodies
+
+    def place(self, specs: Sequence[ObjectSpec]) -> list[int]:
+        """Create the objects of `specs` where the feed puts them, without stepping physics.
+
+        With `sim.feed == "drop"` that is their scene poses; with `"belt"`, `sim.feed_distance`
+        upstream of them. Scenario checks look at the objects here, before `bring_in`.
+
+        Args:
+            specs: objects in workspace-frame poses.
+
+        Returns:
+            The new body ids, in the order of `specs`.
+
+        Raises:
+            ValueError: `sim.feed` is neither "drop" nor "belt".
         """
         if self.sim.feed not in ("drop", "belt"):
             raise ValueError(f"sim.feed: unknown feed {self.sim.feed!r}; expected 'drop' or 'belt'")
@@ -463,11 +467,14 @@ class Cell:
         bodies = spawn_objects(self.client, specs, self.ws)
         self._objects.extend(bodies)
         self._invalidate()
+        return bodies
+
+    def bring_in(self) -> None:
+        """Let the placed objects ride in on the belt (belt feed) and come to rest (`settle`)."""
         if self.sim.feed == "belt":
             self.settle()
             self.run_belt()
         self.settle()
-        return bodies
 
     def run_belt(self) -> int:
         """Run the belt until the IR beam breaks or the feed distance is covered; steps run."""
@@ -611,3 +618,9 @@ class Cell:
         if not self._closed:
             p.disconnect(physicsClientId=self.client)
             self._closed = True
+
+    def __enter__(self) -> Cell:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

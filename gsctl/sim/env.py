@@ -6,7 +6,7 @@ Action: (kind, rotation, row, col), an `Action` or anything indexable the same w
 kind 0 grasp, 1 left_slide, 2 right_slide; rotation i of R is yaw i * 360 / R degrees;
 (row, col) is the heightmap pixel p whose 3-D point p' the primitive acts on.
 
-Episode end (DESIGN.md): terminated when no object is left in the workspace; truncated after
+Episode end (docs/method.md): terminated when no object is left in the workspace; truncated after
 `sim.no_change_limit` consecutive actions that changed nothing, or at `sim.action_cap(N)`
 actions for a clutter of N objects.
 
@@ -26,6 +26,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from gsctl import scenarios
 from gsctl.actions import GRASP, Action, Outcome, pixel_to_xy, reward
 from gsctl.config import PACKED, Config, rotation_yaw_rad
 from gsctl.sim.cell import Cell
@@ -72,8 +73,6 @@ class GraspSlideEnv(gym.Env):
     # Scenes.
 
     def _scene(self, rng: np.random.Generator, options: dict[str, Any]) -> list[ObjectSpec]:
-        from gsctl import scenarios
-
         known = {"scenario", "objects", "density", "specs"}
         unknown = set(options) - known
         if unknown:

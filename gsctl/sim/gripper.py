@@ -89,7 +89,7 @@ MIN_LINK_INERTIA = 1e-6
 """Diagonal inertia of frame-only links, kg m^2."""
 
 
-# URDF text helpers, shared with gsctl.sim.ur5.
+# URDF text helpers, shared with gsctl.sim.urdf.
 
 
 def _fmt(values: Sequence[float]) -> str:

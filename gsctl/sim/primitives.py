@@ -46,8 +46,8 @@ import numpy as np
 from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Outcome, changed_area_m2
 from gsctl.sim.cell import Cell
 from gsctl.sim.gripper import FINGER_THICKNESS, FINGER_WIDTH, MAX_OPENING
+from gsctl.sim.kinematics import JOINT_SPEEDS, PRACTICAL_LIMITS
 from gsctl.sim.planner import CollisionChecker, make_planner
-from gsctl.sim.ur5 import JOINT_SPEEDS, PRACTICAL_LIMITS
 
 MOVE_SECONDS_LIMIT = 8.0
 """Simulated-time cap of one arm motion, seconds."""

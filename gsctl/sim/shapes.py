@@ -1,11 +1,7 @@
-"""The 10 object shapes of DESIGN.md, built as PyBullet bodies.
+"""The 10 object shapes of docs/method.md, built as PyBullet bodies.
 
-Every shape is described in its own *base frame*: origin at the centre of its
-footprint (its bounding box seen from above) on its lowest point, z up, yaw 0.
-At yaw 0 the longest footprint side runs along x; the half-cylinder's and the
-prism's axes run along x; the arch stands on legs at its two x ends with its
-tunnel along y; the l_block's corner is at (-x, -y); the t_block's stem points
-toward -y.
+Shapes, sizes and masses are `gsctl.sim.shape_geometry`'s (re-exported here); this
+module turns them into bodies.
 
 Collision geometry:
     - cube, cuboid, plank, pillar: one box; cylinder: one cylinder.
@@ -15,36 +11,54 @@ Collision geometry:
       Bullet pads a convex hull by its collision margin, so the hull vertices
       are inset by that margin and the padded surface is the nominal one.
 
-Masses come from a wood-like density and the shape's true volume; the link
-frame sits at the centre of mass, so the simulated body balances correctly.
+The link frame sits at the centre of mass, so the simulated body balances correctly.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import pybullet as p
 
 from gsctl.config import WorkspaceConfig
-
-SHAPE_NAMES: tuple[str, ...] = (
-    "cube",
-    "cuboid",
-    "plank",
-    "pillar",
-    "cylinder",
-    "half_cylinder",
-    "triangular_prism",
-    "arch",
-    "l_block",
-    "t_block",
+from gsctl.sim.shape_geometry import (
+    ARC_SEGMENTS,
+    DEFAULT_COLORS,
+    DENSITY_KG_M3,
+    SHAPE_NAMES,
+    SHAPES,
+    BoxPart,
+    CylinderPart,
+    ObjectSpec,
+    Part,
+    PrismPart,
+    ShapeSpec,
+    center_of_mass,
+    footprint_corners,
+    object_color,
+    shape_parts,
 )
-"""The 10 shape names of the contract, in DESIGN.md order."""
 
-DENSITY_KG_M3 = 650.0
-"""Wood-like material density of every object, kg/m^3."""
+__all__ = [
+    "ARC_SEGMENTS",
+    "DEFAULT_COLORS",
+    "DENSITY_KG_M3",
+    "HULL_MARGIN",
+    "LATERAL_FRICTION",
+    "RESTITUTION",
+    "ROLLING_FRICTION",
+    "SHAPES",
+    "SHAPE_NAMES",
+    "SPINNING_FRICTION",
+    "ObjectSpec",
+    "ShapeSpec",
+    "create_shape",
+    "footprint_corners",
+    "object_color",
+    "spawn_objects",
+]
+
 LATERAL_FRICTION = 0.7
 """Coulomb friction coefficient of every object."""
 SPINNING_FRICTION = 0.001
@@ -55,147 +69,6 @@ RESTITUTION = 0.0
 """Bounciness; wood on a rubber belt barely bounces."""
 HULL_MARGIN = 0.001
 """Bullet's default collision margin of a convex hull, metres (the hull is inset by it)."""
-ARC_SEGMENTS = 24
-"""Polygon segments approximating the half-cylinder's semicircle."""
-
-# Nominal dimensions (DESIGN.md), metres.
-_UNIT = 0.05
-_HALF_UNIT = 0.025
-_LONG = 0.10
-_CYL_DIAMETER = 0.045
-_PRISM_LENGTH = 0.06
-_BLOCK_SIDE = 0.075
-_ARM = 0.025
-_TUNNEL_WIDTH = 0.05
-_TUNNEL_HEIGHT = 0.025
-
-DEFAULT_COLORS: dict[str, tuple[float, float, float]] = {
-    "cube": (0.86, 0.20, 0.18),
-    "cuboid": (0.20, 0.40, 0.86),
-    "plank": (0.85, 0.66, 0.36),
-    "pillar": (0.18, 0.68, 0.30),
-    "cylinder": (0.95, 0.85, 0.18),
-    "half_cylinder": (0.96, 0.50, 0.10),
-    "triangular_prism": (0.58, 0.30, 0.80),
-    "arch": (0.18, 0.76, 0.80),
-    "l_block": (0.92, 0.45, 0.70),
-    "t_block": (0.55, 0.34, 0.18),
-}
-"""Default RGB (0..1) of each shape, all distinct."""
-
-
-@dataclass(frozen=True)
-class ShapeSpec:
-    """Size and mass of one shape at yaw 0."""
-
-    name: str
-    """One of SHAPE_NAMES."""
-    footprint: tuple[float, float]
-    """Extent along x and y seen from above at yaw 0, metres."""
-    height: float
-    """Extent along z, metres."""
-    mass: float
-    """Mass, kg (DENSITY_KG_M3 times the true volume)."""
-
-
-@dataclass(frozen=True)
-class ObjectSpec:
-    """One object to place in the workspace."""
-
-    shape: str
-    """One of SHAPE_NAMES."""
-    position: tuple[float, float, float]
-    """Workspace frame, metres: footprint centre x, y; z = lowest point's height above the belt."""
-    yaw: float = 0.0
-    """Rotation about z, degrees."""
-    color: tuple[float, float, float] | None = None
-    """RGB in 0..1; None takes the shape's default colour."""
-
-
-@dataclass(frozen=True)
-class _Box:
-    half_extents: tuple[float, float, float]
-    center: tuple[float, float, float]
-
-
-@dataclass(frozen=True)
-class _Cylinder:
-    radius: float
-    height: float
-    center: tuple[float, float, float]
-
-
-@dataclass(frozen=True)
-class _Prism:
-    """A convex polygon in the (y, z) plane extruded along x over [-length/2, length/2]."""
-
-    section: tuple[tuple[float, float], ...]
-    length: float
-
-
-_Part = _Box | _Cylinder | _Prism
-
-
-def _box(size: tuple[float, float, float], min_corner: tuple[float, float, float]) -> _Box:
-    half = tuple(s / 2.0 for s in size)
-    center = tuple(m + h for m, h in zip(min_corner, half, strict=True))
-    return _Box(half, center)  # type: ignore[arg-type]
-
-
-def _semicircle(radius: float, segments: int) -> tuple[tuple[float, float], ...]:
-    return tuple(
-        (radius * math.cos(math.pi * k / segments), radius * math.sin(math.pi * k / segments))
-        for k in range(segments + 1)
-    )
-
-
-def _geometry(name: str) -> list[_Part]:
-    """The parts of shape `name` in its base frame (footprint centre, lowest point at z = 0)."""
-    u, h2, a = _UNIT, _HALF_UNIT, _ARM
-    s = _BLOCK_SIDE / 2.0
-    if name == "cube":
-        return [_box((u, u, u), (-u / 2, -u / 2, 0.0))]
-    if name == "cuboid":
-        return [_box((_LONG, u, u), (-_LONG / 2, -u / 2, 0.0))]
-    if name == "plank":
-        return [_box((_LONG, u, h2), (-_LONG / 2, -u / 2, 0.0))]
-    if name == "pillar":
-        return [_box((u, u, 2 * u), (-u / 2, -u / 2, 0.0))]
-    if name == "cylinder":
-        return [_Cylinder(_CYL_DIAMETER / 2.0, u, (0.0, 0.0, u / 2.0))]
-    if name == "half_cylinder":
-        return [_Prism(_semicircle(h2, ARC_SEGMENTS), _LONG)]
-    if name == "triangular_prism":
-        return [_Prism(((-u / 2, 0.0), (u / 2, 0.0), (0.0, u)), _PRISM_LENGTH)]
-    if name == "arch":
-        leg = (_LONG - _TUNNEL_WIDTH) / 2.0
-        return [
-            _box((leg, u, _TUNNEL_HEIGHT), (-_LONG / 2, -u / 2, 0.0)),
-            _box((leg, u, _TUNNEL_HEIGHT), (_LONG / 2 - leg, -u / 2, 0.0)),
-            _box((_LONG, u, u - _TUNNEL_HEIGHT), (-_LONG / 2, -u / 2, _TUNNEL_HEIGHT)),
-        ]
-    if name == "l_block":
-        # Arm along x at low y, arm along y at low x: the corner is at (-x, -y).
-        return [
-            _box((2 * s, a, u), (-s, -s, 0.0)),
-            _box((a, 2 * s - a, u), (-s, -s + a, 0.0)),
-        ]
-    if name == "t_block":
-        # Bar along x at high y, stem toward -y.
-        return [
-            _box((2 * s, a, u), (-s, s - a, 0.0)),
-            _box((a, 2 * s - a, u), (-a / 2, -s, 0.0)),
-        ]
-    raise ValueError(f"unknown shape {name!r}; expected one of {', '.join(SHAPE_NAMES)}")
-
-
-def _polygon_area_centroid(poly: np.ndarray) -> tuple[float, np.ndarray]:
-    y, z = poly[:, 0], poly[:, 1]
-    y1, z1 = np.roll(y, -1), np.roll(z, -1)
-    cross = y * z1 - y1 * z
-    area = cross.sum() / 2.0
-    centroid = np.array([((y + y1) * cross).sum(), ((z + z1) * cross).sum()]) / (6.0 * area)
-    return float(area), centroid
 
 
 def _inset_polygon(poly: np.ndarray, distance: float) -> np.ndarray:
@@ -213,60 +86,7 @@ def _inset_polygon(poly: np.ndarray, distance: float) -> np.ndarray:
     return np.array(out)
 
 
-def _part_volume_centroid(part: _Part) -> tuple[float, np.ndarray]:
-    if isinstance(part, _Box):
-        return 8.0 * float(np.prod(part.half_extents)), np.array(part.center)
-    if isinstance(part, _Cylinder):
-        return math.pi * part.radius**2 * part.height, np.array(part.center)
-    area, (cy, cz) = _polygon_area_centroid(np.array(part.section))
-    return area * part.length, np.array([0.0, cy, cz])
-
-
-def _extent(parts: list[_Part]) -> tuple[np.ndarray, np.ndarray]:
-    lows, highs = [], []
-    for part in parts:
-        if isinstance(part, _Box):
-            c, h = np.array(part.center), np.array(part.half_extents)
-            lows.append(c - h)
-            highs.append(c + h)
-        elif isinstance(part, _Cylinder):
-            c = np.array(part.center)
-            h = np.array([part.radius, part.radius, part.height / 2.0])
-            lows.append(c - h)
-            highs.append(c + h)
-        else:
-            sec = np.array(part.section)
-            half = part.length / 2.0
-            lows.append(np.array([-half, sec[:, 0].min(), sec[:, 1].min()]))
-            highs.append(np.array([half, sec[:, 0].max(), sec[:, 1].max()]))
-    return np.min(lows, axis=0), np.max(highs, axis=0)
-
-
-def _center_of_mass(parts: list[_Part]) -> tuple[float, np.ndarray]:
-    volumes, centroids = zip(*(_part_volume_centroid(part) for part in parts), strict=True)
-    total = float(sum(volumes))
-    com = sum(v * c for v, c in zip(volumes, centroids, strict=True)) / total
-    return total, np.asarray(com)
-
-
-def _make_spec(name: str) -> ShapeSpec:
-    parts = _geometry(name)
-    low, high = _extent(parts)
-    volume, _ = _center_of_mass(parts)
-    size = high - low
-    return ShapeSpec(
-        name=name,
-        footprint=(float(size[0]), float(size[1])),
-        height=float(size[2]),
-        mass=DENSITY_KG_M3 * volume,
-    )
-
-
-SHAPES: dict[str, ShapeSpec] = {name: _make_spec(name) for name in SHAPE_NAMES}
-"""Size and mass of every shape, by name."""
-
-
-def _prism_mesh(part: _Prism, inset: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _prism_mesh(part: PrismPart, inset: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Flat-shaded mesh of an extruded polygon: vertices (V, 3), indices (3 T,), normals (V, 3)."""
     section = np.array(part.section)
     if inset > 0.0:
@@ -299,10 +119,10 @@ def _prism_mesh(part: _Prism, inset: float) -> tuple[np.ndarray, np.ndarray, np.
 
 
 def _collision_and_visual(
-    client: int, parts: list[_Part], com: np.ndarray, rgba: list[float]
+    client: int, parts: list[Part], com: np.ndarray, rgba: list[float]
 ) -> tuple[int, int]:
     """Collision and visual shape ids of the parts, expressed relative to the centre of mass."""
-    if len(parts) == 1 and isinstance(parts[0], _Prism):
+    if len(parts) == 1 and isinstance(parts[0], PrismPart):
         part = parts[0]
         hull, _, _ = _prism_mesh(part, HULL_MARGIN)
         verts, idx, normals = _prism_mesh(part, 0.0)
@@ -318,7 +138,7 @@ def _collision_and_visual(
             physicsClientId=client,
         )
         return col, vis
-    if len(parts) == 1 and isinstance(parts[0], _Cylinder):
+    if len(parts) == 1 and isinstance(parts[0], CylinderPart):
         part = parts[0]
         offset = (np.array(part.center) - com).tolist()
         col = p.createCollisionShape(
@@ -337,7 +157,7 @@ def _collision_and_visual(
             physicsClientId=client,
         )
         return col, vis
-    boxes = [part for part in parts if isinstance(part, _Box)]
+    boxes = [part for part in parts if isinstance(part, BoxPart)]
     if len(boxes) != len(parts):
         raise ValueError("compound shapes are built from boxes only")
     halves = [list(b.half_extents) for b in boxes]
@@ -398,8 +218,8 @@ def create_shape(
     """
     if name not in SHAPES:
         raise ValueError(f"unknown shape {name!r}; expected one of {', '.join(SHAPE_NAMES)}")
-    parts = _geometry(name)
-    _, com = _center_of_mass(parts)
+    parts = shape_parts(name)
+    _, com = center_of_mass(parts)
     rgba = [float(c) for c in color] + [1.0]
     col, vis = _collision_and_visual(client, parts, com, rgba)
     yaw = math.radians(yaw_deg)
@@ -429,11 +249,6 @@ def create_shape(
     return body
 
 
-def object_color(spec: ObjectSpec) -> tuple[float, float, float]:
-    """The spec's colour, or its shape's default colour when it has none."""
-    return spec.color if spec.color is not None else DEFAULT_COLORS[spec.shape]
-
-
 def spawn_objects(client: int, specs: list[ObjectSpec], ws: WorkspaceConfig) -> list[int]:
     """Create the objects of `specs` (workspace-frame poses) in the world.
 
@@ -448,12 +263,3 @@ def spawn_objects(client: int, specs: list[ObjectSpec], ws: WorkspaceConfig) -> 
             create_shape(client, spec.shape, (ox + x, oy + y, oz + z), spec.yaw, object_color(spec))
         )
     return bodies
-
-
-def footprint_corners(shape: str, x: float, y: float, yaw_deg: float) -> np.ndarray:
-    """Corners (4, 2), metres, of the shape's yaw-0 footprint rotated by yaw, centred at (x, y)."""
-    fx, fy = SHAPES[shape].footprint
-    local = np.array([[-fx, -fy], [fx, -fy], [fx, fy], [-fx, fy]]) / 2.0
-    yaw = math.radians(yaw_deg)
-    rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
-    return local @ rot.T + np.array([x, y])

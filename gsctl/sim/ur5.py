@@ -1,35 +1,15 @@
-"""UR5 arm: published DH kinematics, closed-form IK, its URDF, and joint / Cartesian motion.
+"""UR5 arm in PyBullet: loading its URDF, joint state, IK for the tool, joint / Cartesian motion.
 
-Kinematics use the UR5's standard Denavit-Hartenberg parameters (`DH`): the flange pose in
-the base frame is `A_1(q_1) ... A_6(q_6)` with `A_i = Rz(q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)`.
-The base frame is DH frame 0: origin on the base's mounting surface, z up along joint 1. At
-q = 0 the arm lies stretched along the base's -x axis.
-
-The URDF is written by `robot_urdf` from the same parameters, so PyBullet's link frames
-reproduce `fk` exactly: URDF link i (i = 1..6) is DH frame i-1 turned by q_i about its z axis,
-and the fixed transform `Tz(d_i) Tx(a_i) Rx(alpha_i)` is the origin of the next joint. The root
-link holds the pedestal (from the floor up to the base) and the UR5's fixed base housing; the
-RG2-like gripper of `gsctl.sim.gripper` hangs from the flange. Link geometry is simple
-cylinders along the real arm's offsets (upper arm 0.136 m and forearm 0.016 m along the
-shoulder axis); masses and centres of mass are the published UR5 dynamics parameters,
-inertias those of solid cylinders of that mass.
-
-Joint data (UR5 data sheet): every joint turns +/- 360 degrees (`JOINT_LIMITS`) at up to
-180 deg/s (`JOINT_SPEEDS`); torques 150 N m (base, shoulder, elbow) and 28 N m (wrists)
-(`JOINT_EFFORTS`). For choosing among IK solutions the robot uses `PRACTICAL_LIMITS`, a subset
-of the real range: the shoulder stays in [-pi, 0] (the elbow above the shoulder, never swung
-down toward the belt or the pedestal) and the elbow in [-pi, pi].
+The kinematics (DH parameters, `fk`, closed-form `ik`, `nearest`, limits) live in
+`gsctl.sim.kinematics` and the URDF in `gsctl.sim.urdf`; `Robot` loads that URDF into a
+client and moves it with position control at the UR5's torques (`JOINT_EFFORTS`) and rated
+speeds (`JOINT_SPEEDS`), choosing among IK solutions within `PRACTICAL_LIMITS`.
 """
 
 from __future__ import annotations
 
-import hashlib
 import math
-import os
-import tempfile
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pybullet as p
@@ -43,109 +23,20 @@ from gsctl.sim.gripper import (
     TOOL_LENGTH,
     TOOL_LINK,
     Gripper,
-    cylinder_inertia,
-    frame_link,
-    gripper_urdf,
-    urdf_joint,
-    urdf_link,
-    urdf_shape,
 )
-
-
-@dataclass(frozen=True)
-class DHParameters:
-    """Standard Denavit-Hartenberg parameters of a 6-joint arm (metres, radians)."""
-
-    d: tuple[float, ...]
-    """Offsets along the previous z axis, metres."""
-    a: tuple[float, ...]
-    """Lengths along the new x axis, metres."""
-    alpha: tuple[float, ...]
-    """Twists about the new x axis, radians."""
-
-
-DH = DHParameters(
-    d=(0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823),
-    a=(0.0, -0.425, -0.39225, 0.0, 0.0, 0.0),
-    alpha=(math.pi / 2.0, 0.0, 0.0, math.pi / 2.0, -math.pi / 2.0, 0.0),
+from gsctl.sim.kinematics import (
+    JOINT_SPEEDS,
+    PRACTICAL_LIMITS,
+    fk,
+    frozen_array,
+    ik,
+    invert_pose,
+    nearest,
+    tool_rotation,
 )
-"""The UR5's published DH parameters."""
+from gsctl.sim.urdf import ARM_JOINTS, ARM_LINKS, FLANGE_LINK, JOINT_EFFORTS, write_robot_urdf
 
-
-def _frozen(values) -> np.ndarray:
-    array = np.array(values, dtype=float)
-    array.setflags(write=False)
-    return array
-
-
-TWO_PI = 2.0 * math.pi
-JOINT_LIMITS = _frozen([[-TWO_PI, TWO_PI]] * 6)
-"""(6, 2) lower and upper joint limits, radians: the UR5's +/- 360 degrees on every joint."""
-PRACTICAL_LIMITS = _frozen(
-    [
-        [-TWO_PI, TWO_PI],
-        [-math.pi, 0.0],
-        [-math.pi, math.pi],
-        [-TWO_PI, TWO_PI],
-        [-TWO_PI, TWO_PI],
-        [-TWO_PI, TWO_PI],
-    ]
-)
-"""(6, 2) limits used to choose IK solutions: shoulder in [-pi, 0] keeps the elbow above the
-shoulder; elbow in [-pi, pi]; the others as JOINT_LIMITS."""
-JOINT_SPEEDS = _frozen([math.radians(180.0)] * 6)
-"""(6,) rated joint speeds, rad/s (UR5 data sheet: 180 deg/s on every joint)."""
-JOINT_EFFORTS = _frozen([150.0, 150.0, 150.0, 28.0, 28.0, 28.0])
-"""(6,) joint torque limits, N m."""
-LINK_MASSES = (3.7, 8.393, 2.33, 1.219, 1.219, 0.1879)
-"""Masses of links 1..6 (shoulder .. wrist 3), kg (published UR5 dynamics)."""
-LINK_COMS = (
-    (0.0, -0.02561, 0.00193),
-    (0.2125, 0.0, 0.11336),
-    (0.15, 0.0, 0.0265),
-    (0.0, -0.0018, 0.01634),
-    (0.0, 0.0018, 0.01634),
-    (0.0, 0.0, -0.001159),
-)
-"""Centres of mass of links 1..6 in DH frames 1..6, metres (published UR5 dynamics)."""
-BASE_MASS = 4.0
-"""Mass of the fixed base housing, kg."""
-BASE_RADIUS = 0.075
-"""Radius of the base housing, metres (the UR5's 149 mm foot)."""
-BASE_HEIGHT = 0.04
-"""Height of the fixed base housing above the mounting surface, metres."""
-PEDESTAL_RADIUS = 0.1
-"""Radius of the pedestal cylinder under the base, metres."""
-SHOULDER_RADIUS = 0.06
-"""Radius of the shoulder housings, metres."""
-SHOULDER_SPAN = (0.04, -0.18)
-"""Extent of the shoulder-joint housing along the shoulder axis' link-1 y coordinate, metres."""
-UPPER_ARM_RADIUS = 0.045
-"""Radius of the upper-arm tube, metres."""
-UPPER_ARM_OFFSET = 0.13585
-"""Offset of the upper-arm tube along the shoulder axis, metres."""
-ELBOW_RADIUS = 0.05
-"""Radius of the elbow housing, metres."""
-ELBOW_SPAN = (-0.025, 0.18)
-"""Extent of the elbow housing along the elbow axis, metres."""
-FOREARM_RADIUS = 0.035
-"""Radius of the forearm tube, metres."""
-FOREARM_OFFSET = 0.01615
-"""Offset of the forearm tube along the elbow axis (0.13585 - 0.1197), metres."""
-WRIST_RADIUS = 0.04
-"""Radius of the wrist housings, metres."""
-WRIST_OVERHANG = 0.04
-"""How far the wrist housings reach past their joint axes, metres."""
-FLANGE_RADIUS = 0.0375
-"""Radius of the wrist-3 housing and tool flange, metres."""
-ARM_COLOR = (0.55, 0.65, 0.75, 1.0)
-"""RGBA of the arm links."""
-JOINT_COLOR = (0.25, 0.3, 0.4, 1.0)
-"""RGBA of the base, shoulder and wrist housings."""
-PEDESTAL_COLOR = (0.35, 0.35, 0.38, 1.0)
-"""RGBA of the pedestal."""
-
-HOME_Q = _frozen(np.radians([0.0, -90.0, 90.0, -90.0, -90.0, 0.0]))
+HOME_Q = frozen_array(np.radians([0.0, -90.0, 90.0, -90.0, -90.0, 0.0]))
 """Home joints: upper arm vertical, forearm horizontal pointing away from the belt (-x),
 fingers down over the floor behind the pedestal; nothing of the arm lies above the workspace."""
 
@@ -166,348 +57,6 @@ MAX_WAYPOINT_JUMP = 0.5
 breaking through a singularity (unreachable), radians."""
 TIME_SCALING_PEAK = 1.5
 """Peak / mean velocity ratio of the cubic time scaling of a joint move."""
-URDF_DIR_NAME = "gsctl-urdf"
-"""Folder under the system temp directory where generated URDFs are cached."""
-
-
-def _dh_matrix(i: int, theta: float) -> np.ndarray:
-    ct, st = math.cos(theta), math.sin(theta)
-    ca, sa = math.cos(DH.alpha[i]), math.sin(DH.alpha[i])
-    a, d = DH.a[i], DH.d[i]
-    return np.array(
-        [
-            [ct, -st * ca, st * sa, a * ct],
-            [st, ct * ca, -ct * sa, a * st],
-            [0.0, sa, ca, d],
-            [0.0, 0.0, 0.0, 1.0],
-        ]
-    )
-
-
-def _inverse(pose: np.ndarray) -> np.ndarray:
-    rotation = pose[:3, :3]
-    out = np.eye(4)
-    out[:3, :3] = rotation.T
-    out[:3, 3] = -rotation.T @ pose[:3, 3]
-    return out
-
-
-def fk(q: Sequence[float]) -> np.ndarray:
-    """Flange pose in the base frame.
-
-    Args:
-        q: (6,) joint angles, radians.
-
-    Returns:
-        (4, 4) homogeneous transform of the flange (DH frame 6) in the base frame, metres.
-    """
-    q = np.asarray(q, dtype=float)
-    if q.shape != (6,):
-        raise ValueError(f"fk needs 6 joint angles, got shape {q.shape}")
-    T = np.eye(4)
-    for i in range(6):
-        T = T @ _dh_matrix(i, q[i])
-    return T
-
-
-def _wrap(angle: float) -> float:
-    return (angle + math.pi) % TWO_PI - math.pi
-
-
-def ik(T: np.ndarray) -> list[np.ndarray]:  # noqa: N803 (the agreed name)
-    """All closed-form inverse-kinematics solutions for a flange pose.
-
-    Up to 8 solutions: shoulder left/right x wrist up/down x elbow up/down. At the wrist
-    singularity (sin q5 = 0) q6 is free and set to 0.
-
-    Args:
-        T: (4, 4) flange pose in the base frame, metres.
-
-    Returns:
-        (6,) joint vectors in (-pi, pi], radians; empty when the pose is out of reach.
-    """
-    T = np.asarray(T, dtype=float)
-    if T.shape != (4, 4):
-        raise ValueError(f"ik needs a (4, 4) pose, got shape {T.shape}")
-    d1, _, _, d4, d5, d6 = DH.d
-    a2, a3 = DH.a[1], DH.a[2]
-    (xx, yx, zx, px_), (xy, yy, zy, py_), (xz, yz, zz, pz_), _ = T.tolist()
-    # Wrist centre (frame 5 origin): back from the flange along its z axis.
-    p5x, p5y = px_ - d6 * zx, py_ - d6 * zy
-    r = math.hypot(p5x, p5y)
-    if r < abs(d4):
-        return []
-    phi = math.atan2(p5y, p5x)
-    psi = math.acos(min(1.0, d4 / r))
-    solutions = []
-    for shoulder in (1.0, -1.0):
-        t1 = phi + shoulder * psi + math.pi / 2.0
-        s1, c1 = math.sin(t1), math.cos(t1)
-        # The flange's offset along the shoulder axis z1 = (s1, -c1, 0) fixes q5.
-        c5 = (px_ * s1 - py_ * c1 - d4) / d6
-        if abs(c5) > 1.0 + 1e-9:
-            continue
-        for wrist in (1.0, -1.0):
-            t5 = wrist * math.acos(max(-1.0, min(1.0, c5)))
-            s5 = math.sin(t5)
-            if abs(s5) < 1e-12:
-                t6 = 0.0
-            else:
-                # z1 seen from the flange frame is (s5 c6, -s5 s6, c5).
-                wx = xx * s1 - xy * c1
-                wy = yx * s1 - yy * c1
-                t6 = math.atan2(-wy / s5, wx / s5)
-            s6, c6 = math.sin(t6), math.cos(t6)
-            # Frame 4: origin p4 = p6 - d6 z6 - d5 z4 with z4 = -(s6 x6 + c6 y6), and
-            # x4 = c5 (c6 x6 - s6 y6) - s5 z6; both expressed in frame 1 below.
-            p4x = px_ - d6 * zx + d5 * (s6 * xx + c6 * yx)
-            p4y = py_ - d6 * zy + d5 * (s6 * xy + c6 * yy)
-            p4z = pz_ - d6 * zz + d5 * (s6 * xz + c6 * yz)
-            x4x = c5 * (c6 * xx - s6 * yx) - s5 * zx
-            x4y = c5 * (c6 * xy - s6 * yy) - s5 * zy
-            x4z = c5 * (c6 * xz - s6 * yz) - s5 * zz
-            px, py = c1 * p4x + s1 * p4y, p4z - d1
-            c3 = (px * px + py * py - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
-            if abs(c3) > 1.0 + 1e-9:
-                continue
-            t234 = math.atan2(x4z, c1 * x4x + s1 * x4y)
-            for elbow in (1.0, -1.0):
-                t3 = elbow * math.acos(max(-1.0, min(1.0, c3)))
-                t2 = math.atan2(py, px) - math.atan2(a3 * math.sin(t3), a2 + a3 * math.cos(t3))
-                t4 = t234 - t2 - t3
-                solutions.append(np.array([_wrap(t) for t in (t1, t2, t3, t4, t5, t6)]))
-    return solutions
-
-
-def nearest(
-    solutions: Sequence[np.ndarray], q_ref: Sequence[float], limits: np.ndarray = JOINT_LIMITS
-) -> np.ndarray | None:
-    """The solution closest to `q_ref` after wrapping each joint by 2 pi toward it.
-
-    Each joint takes the value `q_i + 2 pi k` within `limits` nearest to `q_ref_i`; a solution
-    with a joint that fits no such value is dropped. Distance is Euclidean in joint space.
-
-    Args:
-        solutions: candidate (6,) joint vectors, radians.
-        q_ref: (6,) reference joints, radians.
-        limits: (6, 2) lower / upper limits, radians.
-
-    Returns:
-        (6,) joints, or None when no solution fits the limits.
-    """
-    if len(solutions) == 0:
-        return None
-    q_ref = np.asarray(q_ref, dtype=float)
-    limits = np.asarray(limits, dtype=float)
-    lower, upper = limits[:, 0], limits[:, 1]
-    q = np.asarray(solutions, dtype=float).reshape(-1, 6)
-    # |q + 2 pi k - q_ref| is convex in k: the nearest feasible k is the clamped nearest k.
-    k_low = np.ceil((lower - q) / TWO_PI - 1e-12)
-    k_high = np.floor((upper - q) / TWO_PI + 1e-12)
-    feasible = np.all(k_low <= k_high, axis=1)
-    if not np.any(feasible):
-        return None
-    k = np.clip(np.round((q_ref - q) / TWO_PI), k_low, k_high)
-    wrapped = np.clip(q + TWO_PI * k, lower, upper)
-    dist = np.where(feasible, np.linalg.norm(wrapped - q_ref, axis=1), np.inf)
-    return wrapped[int(np.argmin(dist))].copy()
-
-
-def tool_rotation(yaw: float) -> np.ndarray:
-    """(3, 3) world orientation of the tool: fingers down, jaws along (cos yaw, sin yaw)."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
-
-
-def _link_frame_origins() -> list[tuple[tuple[float, float, float], tuple[float, float, float]]]:
-    """(xyz, rpy) of the fixed part Tz(d_i) Tx(a_i) Rx(alpha_i) of each DH transform."""
-    return [((DH.a[i], 0.0, DH.d[i]), (DH.alpha[i], 0.0, 0.0)) for i in range(6)]
-
-
-def _com_in_link(i: int) -> tuple[float, float, float]:
-    """Centre of mass of link i+1 in its URDF frame (= DH frame i+1 before the fixed offset)."""
-    c = np.asarray(LINK_COMS[i])
-    ca, sa = math.cos(DH.alpha[i]), math.sin(DH.alpha[i])
-    rotated = np.array([c[0], ca * c[1] - sa * c[2], sa * c[1] + ca * c[2]])
-    return tuple(float(v) for v in np.array([DH.a[i], 0.0, DH.d[i]]) + rotated)
-
-
-ARM_LINKS = ("shoulder", "upper_arm", "forearm", "wrist_1", "wrist_2", "wrist_3")
-"""URDF names of the six moving arm links."""
-ARM_JOINTS = (
-    "shoulder_pan_joint",
-    "shoulder_lift_joint",
-    "elbow_joint",
-    "wrist_1_joint",
-    "wrist_2_joint",
-    "wrist_3_joint",
-)
-"""URDF names of the six arm joints."""
-ROOT_LINK = "pedestal"
-"""URDF name of the root link (pedestal + fixed base housing)."""
-FLANGE_LINK = "flange"
-"""URDF name of the frame-only flange link (DH frame 6)."""
-
-
-def _arm_link_shapes() -> list[
-    tuple[list[dict], tuple[float, float, float], tuple[float, float, float]]
-]:
-    """(shapes, inertia, color) of links 1..6 in their URDF frames."""
-    d1, _, _, d4, d5, d6 = DH.d
-    a2, a3 = DH.a[1], DH.a[2]
-    along_x = (0.0, math.pi / 2.0, 0.0)
-    along_y = (math.pi / 2.0, 0.0, 0.0)
-    flat = (0.0, 0.0, 0.0)
-    shoulder_len = SHOULDER_SPAN[0] - SHOULDER_SPAN[1]
-    elbow_len = ELBOW_SPAN[1] - ELBOW_SPAN[0]
-    wrist1_len = d4 + 2.0 * WRIST_OVERHANG
-    wrist2_len = d5 + 2.0 * WRIST_OVERHANG
-    wrist3_len = d6 + WRIST_OVERHANG
-    m = LINK_MASSES
-    return [
-        (
-            [
-                urdf_shape(
-                    "cylinder",
-                    (SHOULDER_RADIUS, d1 - BASE_HEIGHT),
-                    (0, 0, (d1 + BASE_HEIGHT) / 2),
-                    flat,
-                ),
-                urdf_shape(
-                    "cylinder",
-                    (SHOULDER_RADIUS, shoulder_len),
-                    (0, sum(SHOULDER_SPAN) / 2.0, d1),
-                    along_y,
-                ),
-            ],
-            cylinder_inertia(m[0], SHOULDER_RADIUS, shoulder_len, "y"),
-            JOINT_COLOR,
-        ),
-        (
-            [
-                urdf_shape(
-                    "cylinder",
-                    (UPPER_ARM_RADIUS, abs(a2)),
-                    (a2 / 2.0, 0, UPPER_ARM_OFFSET),
-                    along_x,
-                ),
-                urdf_shape(
-                    "cylinder", (ELBOW_RADIUS, elbow_len), (a2, 0, sum(ELBOW_SPAN) / 2.0), flat
-                ),
-            ],
-            cylinder_inertia(m[1], UPPER_ARM_RADIUS, abs(a2), "x"),
-            ARM_COLOR,
-        ),
-        (
-            [
-                urdf_shape(
-                    "cylinder", (FOREARM_RADIUS, abs(a3)), (a3 / 2.0, 0, FOREARM_OFFSET), along_x
-                )
-            ],
-            cylinder_inertia(m[2], FOREARM_RADIUS, abs(a3), "x"),
-            ARM_COLOR,
-        ),
-        (
-            [urdf_shape("cylinder", (WRIST_RADIUS, wrist1_len), (0, 0, d4 / 2.0), flat)],
-            cylinder_inertia(m[3], WRIST_RADIUS, wrist1_len, "z"),
-            JOINT_COLOR,
-        ),
-        (
-            [urdf_shape("cylinder", (WRIST_RADIUS, wrist2_len), (0, 0, d5 / 2.0), flat)],
-            cylinder_inertia(m[4], WRIST_RADIUS, wrist2_len, "z"),
-            JOINT_COLOR,
-        ),
-        (
-            [
-                urdf_shape(
-                    "cylinder",
-                    (FLANGE_RADIUS, wrist3_len),
-                    (0, 0, (d6 - WRIST_OVERHANG) / 2.0),
-                    flat,
-                )
-            ],
-            cylinder_inertia(m[5], FLANGE_RADIUS, wrist3_len, "z"),
-            JOINT_COLOR,
-        ),
-    ]
-
-
-def robot_urdf(pedestal_height: float, sim: SimConfig) -> str:
-    """URDF text of the pedestal, the UR5 and the RG2-like gripper.
-
-    Args:
-        pedestal_height: height of the base's mounting surface above the floor, metres.
-        sim: cell settings (gripper force and speed).
-    """
-    if pedestal_height < 0.0:
-        raise ValueError(f"pedestal height must be >= 0, got {pedestal_height}")
-    root_shapes = [
-        urdf_shape("cylinder", (BASE_RADIUS, BASE_HEIGHT), (0, 0, BASE_HEIGHT / 2.0), (0, 0, 0)),
-    ]
-    if pedestal_height > 0.0:
-        root_shapes.append(
-            urdf_shape(
-                "cylinder",
-                (PEDESTAL_RADIUS, pedestal_height),
-                (0, 0, -pedestal_height / 2.0),
-                (0, 0, 0),
-            )
-        )
-    parts = [
-        '<?xml version="1.0"?>',
-        '<robot name="ur5_rg2">',
-        urdf_link(
-            ROOT_LINK,
-            BASE_MASS,
-            (0.0, 0.0, 0.0),
-            cylinder_inertia(BASE_MASS, BASE_RADIUS, BASE_HEIGHT, "z"),
-            root_shapes,
-            PEDESTAL_COLOR,
-        ),
-    ]
-    origins = _link_frame_origins()
-    parent = ROOT_LINK
-    parent_origin = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-    for i, (shapes, inertia, color) in enumerate(_arm_link_shapes()):
-        parts.append(
-            urdf_link(ARM_LINKS[i], LINK_MASSES[i], _com_in_link(i), inertia, shapes, color)
-        )
-        limits = (JOINT_LIMITS[i, 0], JOINT_LIMITS[i, 1], JOINT_EFFORTS[i], JOINT_SPEEDS[i])
-        parts.append(
-            urdf_joint(
-                ARM_JOINTS[i], "revolute", parent, ARM_LINKS[i], *parent_origin, limits=limits
-            )
-        )
-        parent, parent_origin = ARM_LINKS[i], origins[i]
-    parts.append(frame_link(FLANGE_LINK))
-    parts.append(urdf_joint("flange_joint", "fixed", parent, FLANGE_LINK, *parent_origin))
-    parts.append(gripper_urdf(FLANGE_LINK, sim))
-    parts.append("</robot>")
-    return "\n".join(parts) + "\n"
-
-
-def write_robot_urdf(pedestal_height: float, sim: SimConfig, directory: Path | None = None) -> Path:
-    """Write `robot_urdf` to a cache file named by its content hash; returns its path.
-
-    Args:
-        pedestal_height: see `robot_urdf`, metres.
-        sim: cell settings.
-        directory: cache folder; default `<system temp>/gsctl-urdf`.
-    """
-    text = robot_urdf(pedestal_height, sim)
-    folder = (
-        Path(directory) if directory is not None else Path(tempfile.gettempdir()) / URDF_DIR_NAME
-    )
-    folder.mkdir(parents=True, exist_ok=True)
-    digest = hashlib.sha1(text.encode()).hexdigest()[:16]
-    path = folder / f"ur5_rg2_{digest}.urdf"
-    if not path.exists() or path.read_text() != text:
-        # Write then rename, so a parallel process never loads a half-written file.
-        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".urdf.tmp")
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    return path
 
 
 def _smoothstep(tau: float) -> tuple[float, float]:
@@ -551,7 +100,7 @@ class Robot:
         )
         self.base_pose = np.eye(4)
         self.base_pose[2, 3] = base_z
-        self._base_inv = _inverse(self.base_pose)
+        self._base_inv = invert_pose(self.base_pose)
         joints, links = {}, {}
         for j in range(p.getNumJoints(self.body, physicsClientId=client)):
             info = p.getJointInfo(self.body, j, physicsClientId=client)
@@ -568,7 +117,7 @@ class Robot:
         ]
         self._tool_in_flange = np.eye(4)
         self._tool_in_flange[2, 3] = TOOL_LENGTH
-        self._flange_in_tool = _inverse(self._tool_in_flange)
+        self._flange_in_tool = invert_pose(self._tool_in_flange)
         self._max_speed = JOINT_SPEEDS * sim.joint_speed_scale
         for j, joint in enumerate(self.arm_joints):
             p.changeDynamics(

@@ -1,0 +1,36 @@
+"""The learner of a configuration: the Q-network and G&S or the supervised baseline."""
+
+from __future__ import annotations
+
+import torch
+
+from gsctl.agents.dqn import GSLearner
+from gsctl.agents.supervised import SupervisedLearner
+from gsctl.config import Config, ConfigError
+from gsctl.model.qnet import QNetwork
+
+Learner = GSLearner | SupervisedLearner
+"""What `build_learner` returns."""
+
+
+def build_learner(config: Config, device: torch.device) -> Learner:
+    """A fresh Q-network (seeded by `train.seed`, pretrained trunks if asked) and the
+    learner of `config.train.method` around it."""
+    torch.manual_seed(config.train.seed)
+    qnet = QNetwork(config.model, config.workspace.pixels)
+    if config.train.pretrained:
+        qnet.load_pretrained(config.train.pretrained)
+    return build_learner_for(config, qnet.to(device), device)
+
+
+def build_learner_for(config: Config, qnet: QNetwork, device: torch.device) -> Learner:
+    """The learner of `config.train.method` around an existing Q-network.
+
+    Raises:
+        ConfigError: an unknown method.
+    """
+    if config.train.method == "gs":
+        return GSLearner(qnet, config, device)
+    if config.train.method == "baseline":
+        return SupervisedLearner(qnet, config, device)
+    raise ConfigError(f"--method: unknown method {config.train.method!r}; expected gs or baseline")

@@ -1,0 +1,67 @@
+"""Fixtures shared by the test modules.
+
+Nothing here imports torch or pybullet at collection time: each fixture imports what it needs
+when a test asks for it.
+
+Tests that build a PyBullet world, run an episode, train, or run a gsctl command that does are
+marked `slow`; `pytest -m "not slow"` is the fast suite of pure code.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from gsctl.config import Config, lite
+
+
+@pytest.fixture(scope="module")
+def one_thread() -> Iterator[None]:
+    """Torch on one thread for the module's tests, restored afterwards.
+
+    Smoke-sized networks run as fast on one thread, and a shared machine does not thrash.
+    Use it with `pytestmark = pytest.mark.usefixtures("one_thread")`.
+    """
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="session")
+def write_checkpoint() -> Callable[..., Path]:
+    """`write_checkpoint(path, config, qnet=None, seed=0) -> path`: a gsctl checkpoint file.
+
+    It holds `qnet`'s weights, or those of a new, untrained QNetwork of `config` made after
+    `torch.manual_seed(seed)`, with empty learner and progress state.
+    """
+
+    def write(path: Path, config: Config, qnet: Any = None, seed: int = 0) -> Path:
+        import torch
+
+        from gsctl.model.qnet import QNetwork
+
+        try:
+            from gsctl.checkpoints import checkpoint_payload, save_torch
+        except ImportError:  # the layout before gsctl.checkpoints; drop once it is settled
+            from gsctl.results import save_torch
+            from gsctl.training import checkpoint_payload
+
+        if qnet is None:
+            torch.manual_seed(seed)
+            qnet = QNetwork(config.model, config.workspace.pixels)
+        save_torch(checkpoint_payload(config, qnet.state_dict(), {}, {}), path)
+        return path
+
+    return write
+
+
+@pytest.fixture(scope="session")
+def straight_lite() -> Config:
+    """The lite preset with the straight-line planner: fast, deterministic cell motions."""
+    return lite().with_overrides(sim={"planner": "straight"})
