@@ -2,7 +2,7 @@
 
 Pure Python and numpy: importable from sim/ (no torch) and from agents/ (no pybullet).
 
-Geometry of an action (DESIGN.md): pixel `(row, col)` maps to the workspace point
+Geometry of an action (docs/method.md): pixel `(row, col)` maps to the workspace point
 whose x grows with `col` and y with `row`; rotation `i` of `R` is the yaw
 `theta_i = i * 360 / R` degrees. At yaw theta the jaws close along
 `(cos theta, sin theta)`; a right slide pushes along that direction and a left

@@ -165,6 +165,7 @@ def ship_checkpoint(
         GsctlError: a results folder without its files or measured with other rules.
     """
     run_dir = Path(run_dir)
+    chosen = parse_rules(rules, "--rules").spec if rules is not None else None
     evaluation: dict[str, Any] | None = None
     if results is not None:
         results = Path(results)
@@ -180,10 +181,9 @@ def ship_checkpoint(
     stored = json.loads(config_path.read_text()) if config_path.is_file() else data["config"]
     config = Config.from_dict(stored, source=str(config_path))
     shipped_config = checkpoint_config(data, run_dir / "checkpoints" / "latest.pt")
-    if rules is not None:
-        spec = parse_rules(rules, "--rules").spec
-        config = config.with_overrides(eval={"rules": spec})
-        shipped_config = shipped_config.with_overrides(eval={"rules": spec})
+    if chosen is not None:
+        config = config.with_overrides(eval={"rules": chosen})
+        shipped_config = shipped_config.with_overrides(eval={"rules": chosen})
     shipped_rules = parse_rules(shipped_config.eval.rules, f"{run_dir}: eval.rules").spec
     if evaluation is not None:
         measured = parse_rules(evaluation["rules"], f"{results}/run.json: rules").spec
@@ -192,6 +192,7 @@ def ship_checkpoint(
                 f"--results: {results} was measured with rules {measured}, "
                 f"the shipped policy carries {shipped_rules} (see --rules)"
             )
+        evaluation["rules"] = measured
     data["config"] = shipped_config.to_dict()
     if full:
         shipped = data

@@ -574,6 +574,7 @@ def run_compare(
         CompareError: bad variants or --from folders (see `check_variants`, `match_runs`).
     """
     names = check_variants(variants, pretrained)
+    rules = parse_rules(config.eval.rules, "--rules").spec
     if not evaluate_variants and all(v in FLOORS for v in names):
         raise CompareError("--no-eval compares training curves: name at least one learned variant")
     if pretrained and not Path(pretrained).is_file():
@@ -606,7 +607,6 @@ def run_compare(
     training = training_rows(curves, {item.variant: item.run_dir for item in learned})
     write_csv(out / "training.csv", TRAINING_COLUMNS, training)
     eval_seed = config.eval.seed + seed
-    rules = parse_rules(config.eval.rules, "--rules").spec
     settings = {
         "variants": names,
         "preset": config.preset,

@@ -71,7 +71,7 @@ STEP_COLUMNS: tuple[str, ...] = (
     "iteration",
     "reason",
 )
-"""steps.csv columns: the DESIGN.md contract first, then additions."""
+"""steps.csv columns: the original contract first, then additions (docs/formats.md)."""
 
 EPISODE_COLUMNS: tuple[str, ...] = (
     "episode",

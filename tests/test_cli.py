@@ -9,7 +9,10 @@ from gsctl.cli import app
 
 runner = CliRunner()
 
-COMMANDS = ("train", "eval", "evaluate", "test-clutter", "compare", "export", "bench", "scenario")
+COMMANDS = (
+    "train", "eval", "evaluate", "test-clutter", "compare", "export", "bench", "curve",
+    "ship", "rules", "scenario",
+)  # fmt: skip
 
 
 def test_help_lists_every_command():
@@ -144,3 +147,22 @@ def test_bench_refuses_an_unknown_backbone(tmp_path):
     result = runner.invoke(app, ["bench", "--backbone", "vgg", "--json", str(out)])
     _one_line_error(result, "--backbone", "vgg")
     assert not out.exists()
+
+
+def test_bench_refuses_an_unknown_part_in_one_line():
+    _one_line_error(runner.invoke(app, ["bench", "--only", "foo"]), "--only", "'foo'", "decision")
+
+
+@pytest.mark.parametrize("command", ["eval", "test-clutter", "compare gs", "ship run --out x.pt"])
+def test_every_evaluation_command_refuses_bad_rules_in_one_line(command, tmp_path):
+    result = runner.invoke(app, [*command.split(), "--rules", "guard,bogus"])
+    _one_line_error(result, "--rules", "unknown rule 'bogus'", "slide-margin")
+
+
+def test_rules_lists_every_rule_and_the_named_sets():
+    from gsctl.agents.rules import REGISTRY
+
+    result = runner.invoke(app, ["rules"])
+    assert result.exit_code == 0
+    for name in [rule.name for rule in REGISTRY] + ["paper", "gsctl"]:
+        assert name in result.output

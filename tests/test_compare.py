@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -189,7 +190,7 @@ def compared(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object, li
     lines: list[str] = []
     table = run_compare(
         ["gs", "baseline", "heuristic"],
-        smoke(),
+        smoke().with_overrides(eval={"rules": "gsctl"}),
         episodes=1,
         eval_episodes=1,
         seed=0,
@@ -226,7 +227,10 @@ def test_compare_writes_every_file(compared: tuple[Path, object, list[str]]) -> 
     for variant in ("gs", "baseline"):
         assert (out / "runs" / variant / "checkpoints" / "latest.pt").is_file()
     assert not (out / "runs" / "heuristic").exists()
-    assert (out / "compare.json").is_file()
+    # Every learned variant is evaluated with the compare's rules, the heuristic with those
+    # of them that apply to it.
+    assert json.loads((out / "compare.json").read_text())["rules"] == "gsctl"
+    assert [r["rules"] for r in rows] == ["gsctl", "gsctl", "guard"]
     assert [c.header for c in table.columns] == ["variant", "min"]
     assert table.row_count == 3
     assert any("training gs" in line for line in lines)

@@ -7,6 +7,7 @@ import cv2
 import pytest
 from typer.testing import CliRunner
 
+from gsctl.agents.rules import parse_rules
 from gsctl.cli import app
 from gsctl.config import lite, smoke
 from gsctl.evaluation import (
@@ -16,6 +17,7 @@ from gsctl.evaluation import (
     build_policy,
     evaluate,
     plan_jobs,
+    policy_rules,
 )
 from gsctl.results import read_csv
 
@@ -144,60 +146,40 @@ def test_a_large_slide_margin_keeps_a_learned_policy_to_grasps(tmp_path, write_c
     ckpt = write_checkpoint(tmp_path / "policy.pt", config)
     scene = _scenario(tmp_path, "pair", [("cube", -0.08, 0.0), ("cylinder", 0.08, 0.05)])
     out = tmp_path / "out"
-    result = _eval_scene(ckpt, scene, out, "--episodes", "2", "--slide-margin", "1e6")
+    result = _eval_scene(ckpt, scene, out, "--episodes", "2", "--rules", "guard,slide-margin=1e6")
     assert result.exit_code == 0, result.output
     rows = read_csv(out / "episodes.csv")
     assert all(int(r["slides"]) == 0 and int(r["grasps"]) >= 1 for r in rows)
-    recorded = json.loads((out / "run.json").read_text())["eval"]
-    assert recorded["slide_margin"] == 1e6 and recorded["guard"] is True
-    refused = runner.invoke(app, ["eval", "--checkpoint", str(ckpt), "--slide-margin", "-1"])
-    assert refused.exit_code != 0 and "--slide-margin" in refused.output
+    spec = parse_rules("guard,slide-margin=1e6").spec
+    assert {r["rules"] for r in rows} == {spec}
+    assert [r["rules"] for r in read_csv(out / "summary.csv")] == [spec]
+    assert json.loads((out / "run.json").read_text())["rules"] == spec
+    assert f"rules {spec}" in result.output
+    refused = runner.invoke(app, ["eval", "--checkpoint", str(ckpt), "--rules", "slide-margin=-1"])
+    assert refused.exit_code == 1 and "--rules: slide-margin=-1" in refused.output
+    assert "Traceback" not in refused.output
 
 
 @pytest.mark.slow
-def test_the_failed_grasp_limit_reaches_the_policy_and_run_json(tmp_path, write_checkpoint):
-    config = smoke()
+def test_rules_default_to_the_checkpoints_and_reach_the_policy(tmp_path, write_checkpoint):
+    config = smoke().with_overrides(eval={"rules": "gsctl"})
     ckpt = write_checkpoint(tmp_path / "policy.pt", config)
     scene = _scenario(tmp_path, "one", [("cube", 0.0, 0.0)])
     out = tmp_path / "out"
-    result = _eval_scene(ckpt, scene, out, "--episodes", "1", "--slide-after-failed-grasps", "2")
+    result = _eval_scene(ckpt, scene, out, "--episodes", "1")
     assert result.exit_code == 0, result.output
-    assert json.loads((out / "run.json").read_text())["eval"]["slide_after_failed_grasps"] == 2
-    spec = PolicySpec(
-        kind="learned",
-        config=config.with_overrides(eval={"slide_after_failed_grasps": 2}),
-        checkpoint=str(ckpt),
-    )
-    assert build_policy(spec).slide_after_failed_grasps == 2
-    refused = runner.invoke(
-        app, ["eval", "--checkpoint", str(ckpt), "--slide-after-failed-grasps", "-1"]
-    )
-    assert refused.exit_code != 0 and "--slide-after-failed-grasps" in refused.output
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize(
-    ("option", "field", "attribute"),
-    [
-        ("--grasp-clearance", "grasp_clearance", "clearance"),
-        ("--avoid-failed-grasps", "avoid_failed_grasps", "failed"),
-    ],
-)
-def test_an_evaluation_rule_reaches_the_policy_and_run_json(
-    tmp_path, write_checkpoint, option, field, attribute
-):
-    config = smoke()
-    ckpt = write_checkpoint(tmp_path / "policy.pt", config)
-    scene = _scenario(tmp_path, "one", [("cube", 0.0, 0.0)])
-    out = tmp_path / "out"
-    result = _eval_scene(ckpt, scene, out, "--episodes", "1", option)
-    assert result.exit_code == 0, result.output
-    assert json.loads((out / "run.json").read_text())["eval"][field] is True
-    spec = PolicySpec(kind="learned", config=config, checkpoint=str(ckpt))
-    assert getattr(build_policy(spec), attribute) is None
-    on = config.with_overrides(eval={field: True})
-    policy = build_policy(PolicySpec(kind="learned", config=on, checkpoint=str(ckpt)))
-    assert getattr(policy, attribute) is not None
+    assert json.loads((out / "run.json").read_text())["rules"] == "gsctl"
+    assert read_csv(out / "episodes.csv")[0]["rules"] == "gsctl"
+    names = [rule.name for rule in parse_rules("gsctl").build(config)]
+    policy, hooks = build_policy(PolicySpec(kind="learned", config=config, checkpoint=str(ckpt)))
+    assert [rule.name for rule in policy.rules] == names and hooks == []
+    paper = config.with_overrides(eval={"rules": "paper"})
+    policy, _ = build_policy(PolicySpec(kind="learned", config=paper, checkpoint=str(ckpt)))
+    assert policy.rules == []
+    # The heuristic applies only the guard of a set, the random policy none; rows say so.
+    for kind, expected in (("heuristic", "guard"), ("random", "paper")):
+        assert policy_rules(PolicySpec(kind=kind, config=config)) == expected
+    assert policy_rules(PolicySpec(kind="learned", config=config, learn=True)) == "paper"
 
 
 @pytest.mark.slow

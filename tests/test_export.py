@@ -12,8 +12,8 @@ import torch
 from typer.testing import CliRunner
 
 from gsctl.actions import pixel_to_xy
+from gsctl.checkpoints import CheckpointError, load_learned
 from gsctl.config import ACTION_NAMES, smoke
-from gsctl.evaluation import load_learned
 from gsctl.export import (
     ONNX_EXTRA_HINT,
     ExportError,
@@ -23,7 +23,6 @@ from gsctl.export import (
     sample_heightmaps,
 )
 from gsctl.model.qnet import QNetwork, argmax_action
-from gsctl.results import CheckpointError
 
 TOLERANCE = 1e-4
 

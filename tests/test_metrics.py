@@ -5,7 +5,8 @@ import math
 import pytest
 
 from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Outcome
-from gsctl.evaluation import episode_metrics, episode_seed, plan_jobs, summarize
+from gsctl.evaluation import plan_jobs, summarize
+from gsctl.rollout import episode_metrics, episode_seed
 
 
 def _row(category, objects, outcomes):

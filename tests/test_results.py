@@ -2,12 +2,11 @@
 
 import pytest
 
+from gsctl.checkpoints import CheckpointError, load_checkpoint
 from gsctl.results import (
-    CheckpointError,
     CsvLog,
     atomic_write_text,
     atomic_write_with,
-    load_checkpoint,
     read_csv,
     write_csv,
 )

@@ -16,7 +16,9 @@ from gsctl.agents.rules import (
     describe_rules,
     parse_rules,
 )
-from gsctl.config import Config, ConfigError, legacy_rules, lite
+from gsctl.config import Config, ConfigError, legacy_rules, lite, smoke
+from gsctl.rollout import EpisodeHook, run_episode
+from gsctl.sim.env import GraspSlideEnv
 
 ROTATIONS, SIDE = 8, 24
 
@@ -285,3 +287,53 @@ def test_the_heuristic_applies_only_the_guard() -> None:
     assert other != plain
     policy.start_episode()
     assert policy.act(obs, rng).action == plain
+
+
+# --------------------------------------------------------------------------- in the cell
+
+GRASP_BONUS = 1e3
+"""Raises every grasp above every slide, so that a plain greedy policy never slides."""
+
+
+class ActionLog(EpisodeHook):
+    """Notes every executed action of an episode in which nothing changes."""
+
+    def __init__(self) -> None:
+        self.actions: list[Action] = []
+
+    def on_step(self, env, policy, step) -> None:  # noqa: ANN001
+        assert not step.outcome.changed
+        self.actions.append(step.decision.action)
+
+
+def _episode_actions(tmp_path, spec: str) -> list[Action]:
+    """The actions of a greedy policy whose maps peak on empty belt, beside one cube."""
+    config = smoke()
+    scene = tmp_path / "cube.toml"
+    scene.write_text('name = "cube"\n[[objects]]\nshape = "cube"\nposition = [0.05, 0.05]\n')
+    pixels, rotations = config.workspace.pixels, config.model.rotations
+    rows, cols = np.mgrid[:pixels, :pixels]
+    q = np.broadcast_to(-np.hypot(rows, cols), (3, rotations, pixels, pixels)).copy()
+    q[GRASP] += GRASP_BONUS
+    policy = GreedyQPolicy(StaticMaps(q), parse_rules(spec).build(config))
+    log = ActionLog()
+    with GraspSlideEnv(config, seed=0) as env:
+        run_episode(env, policy, 3, {"scenario": str(scene)}, np.random.default_rng(3), [log])
+    return log.actions
+
+
+@pytest.mark.slow
+def test_in_the_cell_the_guard_stops_repeating_a_grasp_at_empty_belt(tmp_path):
+    plain = _episode_actions(tmp_path, "paper")
+    assert len(plain) > 1 and len(set(plain)) == 1
+    guarded = _episode_actions(tmp_path, "guard")
+    assert len(guarded) == len(plain) and len(set(guarded)) == len(guarded)
+
+
+@pytest.mark.slow
+def test_in_the_cell_grasps_that_lift_nothing_lead_to_a_slide(tmp_path):
+    kinds = [
+        action.kind for action in _episode_actions(tmp_path, "guard,slide-after-failed-grasps=2")
+    ]
+    assert len(kinds) > 3 and kinds[:3] == [GRASP, GRASP, LEFT_SLIDE] and kinds[3] == GRASP
+    assert {action.kind for action in _episode_actions(tmp_path, "guard")} == {GRASP}

@@ -20,7 +20,8 @@ from gsctl.sim.shapes import (
     spawn_objects,
 )
 
-# DESIGN.md sizes, typed out independently of the module: (x, y, z) at yaw 0, metres.
+# The documented sizes (docs/method.md), typed out independently of the module:
+# (x, y, z) at yaw 0, metres.
 EXPECTED_SIZE = {
     "cube": (0.05, 0.05, 0.05),
     "cuboid": (0.10, 0.05, 0.05),

@@ -12,15 +12,14 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from gsctl.checkpoints import load_checkpoint, load_learned
 from gsctl.cli import app
 from gsctl.config import smoke
-from gsctl.evaluation import load_learned
-from gsctl.results import load_checkpoint, read_csv
+from gsctl.results import read_csv
+from gsctl.rollout import episode_objects, training_reset_options
 from gsctl.training import (
     EPISODE_COLUMNS,
     STEP_COLUMNS,
-    episode_objects,
-    episode_options,
     epsilon_for,
 )
 
@@ -94,36 +93,29 @@ def test_smoke_train_writes_every_file(tmp_path):
     )
     assert not refused.exists() and not refused.with_suffix(".json").exists()
 
-    # The evaluation settings travel with the shipped policy; results measured with other
-    # ones are refused.
-    def ship_measured(measured: dict, *options: str):
-        (tmp_path / "eval" / "run.json").write_text(json.dumps({"eval": measured}))
+    # The rules travel with the shipped policy; results measured with other ones are refused.
+    def ship_measured(run_json: dict, *options: str):
+        (tmp_path / "eval" / "run.json").write_text(json.dumps(run_json))
         args = ["ship", str(run), "--out", str(refused), "--results", str(tmp_path / "eval")]
         return runner.invoke(app, [*args, *options])
 
-    result = ship_measured({"slide_margin": 0.0}, "--slide-margin", "0.2")
-    assert result.exit_code == 1 and "slide_margin" in result.output
-    assert not refused.exists()
-    measured = {"slide_margin": 0.2, "slide_after_failed_grasps": 3, "grasp_clearance": True}
-    result = ship_measured(measured, "--slide-margin", "0.2")
-    assert result.exit_code == 1 and "--slide-after-failed-grasps" in result.output
-    assert not refused.exists()
-    options = ("--slide-margin", "0.2", "--slide-after-failed-grasps", "3")
-    result = ship_measured(measured, *options)
-    assert result.exit_code == 1 and "--grasp-clearance" in result.output
-    assert not refused.exists()
-    avoiding = {**measured, "avoid_failed_grasps": True}
-    result = ship_measured(avoiding, *options, "--grasp-clearance")
-    assert result.exit_code == 1 and "--avoid-failed-grasps" in result.output
-    assert not refused.exists()
-    result = ship_measured(avoiding, *options, "--grasp-clearance", "--avoid-failed-grasps")
+    result = ship_measured({"rules": "paper", "eval": {}}, "--rules", "gsctl")
+    assert result.exit_code == 1 and "measured with rules paper" in result.output
+    assert "carries gsctl" in result.output and not refused.exists()
+    # A run.json of gsctl 0.1 (separate eval fields) is read as the rules it stood for.
+    old = {"eval": {"guard": True, "slide_margin": 0.2}}
+    result = ship_measured(old, "--rules", "guard")
+    assert result.exit_code == 1 and "guard,slide-margin=0.2" in result.output
+    result = ship_measured(old, "--rules", "slide-margin=0.2,guard")
     assert result.exit_code == 0, result.output
     config, _ = load_learned(str(refused))
-    assert config.eval.slide_margin == 0.2 and config.eval.slide_after_failed_grasps == 3
-    assert config.eval.grasp_clearance and config.eval.avoid_failed_grasps
-    assert json.loads(refused.with_suffix(".json").read_text())["config"]["eval"] == asdict(
-        config.eval
-    )
+    assert config.eval.rules == "guard,slide-margin=0.2"
+    card = json.loads(refused.with_suffix(".json").read_text())
+    assert card["rules"] == "guard,slide-margin=0.2"
+    assert card["config"]["eval"] == asdict(config.eval)
+    assert card["evaluation"]["rules"] == "guard,slide-margin=0.2"
+    result = ship_measured(old, "--rules", "bogus")
+    assert result.exit_code == 1 and "--rules: unknown rule 'bogus'" in result.output
 
 
 @pytest.mark.slow
@@ -239,11 +231,11 @@ def test_mixed_densities_draw_each_clutter_size_from_the_episode_seed(tmp_path):
 @pytest.mark.slow
 def test_packed_fraction_draws_packed_grids_from_the_episode_seed(tmp_path):
     packed = smoke().with_overrides(train={"packed_fraction": 0.3})
-    options = [episode_options(packed, seed) for seed in range(400)]
+    options = [training_reset_options(packed, seed) for seed in range(400)]
     share = sum(o == {"density": "packed"} for o in options) / len(options)
     assert 0.2 < share < 0.4
-    assert options == [episode_options(packed, seed) for seed in range(400)]
-    assert all(episode_options(smoke(), seed) == {"objects": smoke().train.objects}
+    assert options == [training_reset_options(packed, seed) for seed in range(400)]
+    assert all(training_reset_options(smoke(), seed) == {"objects": smoke().train.objects}
                for seed in range(50))  # fmt: skip
     run = tmp_path / "run"
     result = runner.invoke(

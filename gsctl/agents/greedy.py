@@ -12,9 +12,8 @@ from typing import Protocol
 
 import numpy as np
 
-from gsctl.actions import Action, Outcome
 from gsctl.agents.policy import Decision, Observation, greedy_action
-from gsctl.agents.rules import Rule, apply_rules, choose
+from gsctl.agents.rules import Rule, RuledPolicy, apply_rules, choose
 
 
 class QMaps(Protocol):
@@ -25,7 +24,7 @@ class QMaps(Protocol):
         ...
 
 
-class GreedyQPolicy:
+class GreedyQPolicy(RuledPolicy):
     """Acts at Eq. 3's argmax of a Q-network's maps after `rules` (none: the paper's way).
 
     Keeps the last maps, before any rule, for pictures (`last_q`).
@@ -39,16 +38,6 @@ class GreedyQPolicy:
         self.qnet = qnet
         self.rules = list(rules)
         self.last_q: np.ndarray | None = None
-
-    def start_episode(self) -> None:
-        """A new scene: every rule forgets."""
-        for rule in self.rules:
-            rule.reset()
-
-    def record_outcome(self, action: Action, outcome: Outcome) -> None:
-        """Show every rule what the executed action did."""
-        for rule in self.rules:
-            rule.observe(action, outcome)
 
     def act(self, obs: Observation, rng: np.random.Generator) -> Decision:
         """The greedy decision for one observation (rng unused: it is deterministic)."""

@@ -16,7 +16,7 @@ import numpy as np
 from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, Outcome, slide_direction
 from gsctl.agents.clearance import FINGER_CLEARANCE_M
 from gsctl.agents.policy import Decision, Observation
-from gsctl.agents.rules import Rule
+from gsctl.agents.rules import Rule, RuledPolicy
 from gsctl.config import (
     ACTION_NAMES,
     FINGER_THICKNESS_M,
@@ -199,7 +199,7 @@ def find_blobs(
     return labels, blobs
 
 
-class HeuristicPolicy:
+class HeuristicPolicy(RuledPolicy):
     """Hand-written grasp-or-slide strategy from the heightmaps alone (no learning).
 
     Strategy:
@@ -242,16 +242,6 @@ class HeuristicPolicy:
         self.rotations = config.model.rotations
         self.pixel_size = config.workspace.pixel_size
         self.rules = list(rules)
-
-    def start_episode(self) -> None:
-        """A new scene: the rules forget."""
-        for rule in self.rules:
-            rule.reset()
-
-    def record_outcome(self, action: Action, outcome: Outcome) -> None:
-        """Show the rules what the executed action did."""
-        for rule in self.rules:
-            rule.observe(action, outcome)
 
     def act(self, obs: Observation, rng: np.random.Generator) -> Decision:
         """The heuristic's action for one observation (deterministic; rng unused)."""

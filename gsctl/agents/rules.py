@@ -158,7 +158,38 @@ def _positive(value: float | int) -> str | None:
     return None if value > 0 else "expected a value above 0"
 
 
-class Guard(Rule):
+class MemoryRule(Rule):
+    """A rule that remembers actions on the current scene and rules them out, with the
+    positions around them (`ActionMemory`); its value is that radius, metres.
+
+    Subclasses say which outcome adds an action to the memory and which clears it
+    (`remembers`).
+    """
+
+    check = staticmethod(_positive)
+
+    def __init__(self, value: float | int | None, context: RuleContext) -> None:
+        super().__init__(value, context)
+        self.memory = ActionMemory(context.rotations, float(value) / context.pixel_size)
+
+    def remembers(self, action: Action, outcome: Outcome) -> bool:
+        """Whether `action` joins the memory (True) or the memory is cleared (False)."""
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        self.memory.clear()
+
+    def observe(self, action: Action, outcome: Outcome) -> None:
+        if self.remembers(action, outcome):
+            self.memory.add(action)
+        else:
+            self.memory.clear()
+
+    def mask(self, q: np.ndarray, obs: Observation) -> np.ndarray:
+        return self.memory.mask(q)
+
+
+class Guard(MemoryRule):
     """No action that changed nothing is repeated until the scene changes.
 
     A greedy policy is deterministic: after an action that changed nothing it sees the
@@ -170,24 +201,10 @@ class Guard(Rule):
     summary = "skip an action that changed nothing (and its neighbours) until the scene changes"
     default = 0.02
     candidates = True
-    check = staticmethod(_positive)
 
-    def __init__(self, value: float | int | None, context: RuleContext) -> None:
-        super().__init__(value, context)
-        self.memory = ActionMemory(context.rotations, float(value) / context.pixel_size)
-
-    def reset(self) -> None:
-        self.memory.clear()
-
-    def observe(self, action: Action, outcome: Outcome) -> None:
+    def remembers(self, action: Action, outcome: Outcome) -> bool:
         # Any change of the scene makes every action worth trying again.
-        if outcome.changed:
-            self.memory.clear()
-        else:
-            self.memory.add(action)
-
-    def mask(self, q: np.ndarray, obs: Observation) -> np.ndarray:
-        return self.memory.mask(q)
+        return not outcome.changed
 
     def forbids(self, action: Action) -> bool:
         return self.memory.forbids(action)
@@ -215,7 +232,7 @@ class GraspClearance(Rule):
         return mask_blocked_grasps(q, self.clear(obs["height"]))
 
 
-class AvoidFailedGrasps(Rule):
+class AvoidFailedGrasps(MemoryRule):
     """No grasp that placed nothing is repeated until a grasp places or a slide runs.
 
     A failed grasp usually nudges its object, so the guard sees a new scene and would let
@@ -225,23 +242,9 @@ class AvoidFailedGrasps(Rule):
     name = "avoid-failed-grasps"
     summary = "do not repeat a grasp that placed nothing until a grasp places or a slide runs"
     default = 0.02
-    check = staticmethod(_positive)
 
-    def __init__(self, value: float | int | None, context: RuleContext) -> None:
-        super().__init__(value, context)
-        self.memory = ActionMemory(context.rotations, float(value) / context.pixel_size)
-
-    def reset(self) -> None:
-        self.memory.clear()
-
-    def observe(self, action: Action, outcome: Outcome) -> None:
-        if action.kind == GRASP and not outcome.placed:
-            self.memory.add(action)
-        else:
-            self.memory.clear()
-
-    def mask(self, q: np.ndarray, obs: Observation) -> np.ndarray:
-        return self.memory.mask(q)
+    def remembers(self, action: Action, outcome: Outcome) -> bool:
+        return action.kind == GRASP and not outcome.placed
 
 
 class SlideAfterFailedGrasps(Rule):
@@ -410,6 +413,23 @@ def describe_rules() -> list[tuple[str, str, str]]:
     rows.append((PAPER, "", "no rule: the paper's Eq. 3, the argmax over all 3 x R maps"))
     rows.append(("gsctl", "", "every rule above at its default (chosen on validation scenes)"))
     return rows
+
+
+class RuledPolicy:
+    """What a policy that holds evaluation rules does around each episode and action:
+    the rules forget at an episode's start and see every outcome."""
+
+    rules: list[Rule]
+
+    def start_episode(self) -> None:
+        """A new scene: every rule forgets."""
+        for rule in self.rules:
+            rule.reset()
+
+    def record_outcome(self, action: Action, outcome: Outcome) -> None:
+        """Show every rule what the executed action did."""
+        for rule in self.rules:
+            rule.observe(action, outcome)
 
 
 def apply_rules(rules: Sequence[Rule], q: np.ndarray, obs: Observation) -> np.ndarray:

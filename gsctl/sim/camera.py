@@ -35,9 +35,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pybullet as p
 
 from gsctl.config import SimConfig, WorkspaceConfig
+from gsctl.sim.bullet import p
 
 RAY_BATCH = p.MAX_RAY_INTERSECTION_BATCH_SIZE - 1
 """Rays per rayTestBatch call (PyBullet answers at most MAX_RAY_INTERSECTION_BATCH_SIZE - 1)."""

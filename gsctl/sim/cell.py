@@ -27,9 +27,9 @@ import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
-import pybullet as p
 
 from gsctl.config import SimConfig, WorkspaceConfig
+from gsctl.sim.bullet import p
 from gsctl.sim.camera import HeightmapSensor
 from gsctl.sim.gripper import TOOL_LENGTH
 from gsctl.sim.kinematics import DH, PRACTICAL_LIMITS, dh_frame, ik, nearest, tool_rotation

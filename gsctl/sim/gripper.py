@@ -24,7 +24,6 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import numpy as np
-import pybullet as p
 
 from gsctl.config import (
     FINGER_THICKNESS_M,
@@ -33,6 +32,7 @@ from gsctl.config import (
     GRIPPER_MAX_OPENING_M,
     SimConfig,
 )
+from gsctl.sim.bullet import p
 
 COUPLING_RADIUS = 0.0375
 """Radius of the flange coupling disc, metres."""

@@ -16,7 +16,8 @@ import numpy as np
 import ompl.base as ob
 import ompl.geometric as og
 import ompl.util as ou
-import pybullet as p
+
+from gsctl.sim.bullet import p
 
 DEFAULT_RESOLUTION = 0.02
 """Largest joint change between consecutive waypoints of a returned path, radians."""

@@ -21,10 +21,10 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pybullet as p
 
 from gsctl.config import SimConfig, WorkspaceConfig
 from gsctl.scenario_files import Scenario, ScenarioError, load_scenario, object_label
+from gsctl.sim.bullet import p
 from gsctl.sim.cell import Cell
 from gsctl.sim.shapes import ObjectSpec
 

@@ -19,9 +19,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pybullet as p
 
 from gsctl.config import WorkspaceConfig
+from gsctl.sim.bullet import p
 from gsctl.sim.shape_geometry import (
     ARC_SEGMENTS,
     DEFAULT_COLORS,

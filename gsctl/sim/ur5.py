@@ -12,9 +12,9 @@ import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
-import pybullet as p
 
 from gsctl.config import SimConfig, WorkspaceConfig
+from gsctl.sim.bullet import p
 from gsctl.sim.gripper import (
     FINGER_JOINTS,
     FINGER_LINKS,
