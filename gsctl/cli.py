@@ -226,6 +226,21 @@ def train(
         int | None,
         typer.Option(min=1, help="CPU threads for torch (1 when other jobs share the cores)."),
     ] = None,
+    actors: Annotated[
+        int | None,
+        typer.Option(
+            min=0,
+            help="Ray actors that play episodes while this process learns (0: the sequential "
+            "loop, reproducible bit for bit; default 0, with --resume the run's own).",
+        ),
+    ] = None,
+    updates_per_step: Annotated[
+        int, typer.Option(min=1, help="Learner updates per collected transition.")
+    ] = 1,
+    address: Annotated[
+        str | None,
+        typer.Option(help="Ray cluster to join with --actors: auto or HOST:PORT (default: local)."),
+    ] = None,
 ) -> None:
     """Train G&S (or the supervised baseline) in the simulated work cell."""
     if threads is not None:
@@ -256,9 +271,11 @@ def train(
             double_q=double_q,
             init=str(init) if init is not None else "",
             gui=gui,
+            actors=actors or 0,
+            updates_per_step=updates_per_step,
         )
         folder = run_dir or default_run_dir(config)
-        trainer = Trainer(config, folder, resume=resume, episodes=episodes)
+        trainer = Trainer(config, folder, resume=resume, episodes=episodes, actors=actors)
         total = trainer.config.train.episodes
         console.print(
             f"training {trainer.config.train.method} ({trainer.config.preset}, "
@@ -266,7 +283,7 @@ def train(
             f"episodes {trainer.episode}..{total}"
         )
         try:
-            _train_with_progress(trainer, quiet)
+            _train_with_progress(trainer, quiet, address)
         except TrainingInterrupted as stop:
             err_console.print(
                 f"interrupted: {stop.episode} episodes saved; continue with "
@@ -276,7 +293,7 @@ def train(
         console.print(f"done: {trainer.episode} episodes in {trainer.run_dir}")
 
 
-def _train_with_progress(trainer: Trainer, quiet: bool) -> None:
+def _train_with_progress(trainer: Trainer, quiet: bool, address: str | None) -> None:
     def line(report: EpisodeReport) -> str:
         row = report.row
         return (
@@ -287,7 +304,9 @@ def _train_with_progress(trainer: Trainer, quiet: bool) -> None:
         )
 
     if quiet or not sys.stdout.isatty():
-        trainer.run(lambda report: console.print(line(report), highlight=False, soft_wrap=True))
+        trainer.run(
+            lambda report: console.print(line(report), highlight=False, soft_wrap=True), address
+        )
         return
     columns = (
         TextColumn("[bold]train"),
@@ -309,7 +328,7 @@ def _train_with_progress(trainer: Trainer, quiet: bool) -> None:
                 ),
             )
 
-        trainer.run(on_episode)
+        trainer.run(on_episode, address)
 
 
 # ----------------------------------------------------------------------- evaluation

@@ -342,6 +342,15 @@ class TrainConfig:
     """Seed of the whole run (scenes, exploration, network initialisation)."""
     device: str = "auto"
     """'auto', 'cpu' or 'cuda'."""
+    actors: int = 0
+    """Actor processes that play episodes in parallel on Ray while this process learns
+    (gsctl.actors); 0 is the sequential loop, bit-for-bit reproducible from the seed."""
+    updates_per_step: int = 1
+    """Learner updates per collected transition: the first trains on the new transition
+    plus k replayed ones (the paper's step), each further one on k + 1 replayed ones."""
+    publish_every: int = 20
+    """Learner updates between two publications of the weights to the actors (about one
+    10-object episode); an actor plays each episode with the weights it started it with."""
 
 
 @dataclass(frozen=True)
@@ -603,6 +612,8 @@ def training_config(
     double_q: bool = False,
     init: str = "",
     gui: bool = False,
+    actors: int = 0,
+    updates_per_step: int = 1,
 ) -> Config:
     """The configuration `gsctl train` runs: the preset with the command's options.
 
@@ -615,7 +626,17 @@ def training_config(
     config = preset(preset_name)
     if method not in METHODS:
         raise ConfigError(f"--method: unknown method {method!r}; expected {' or '.join(METHODS)}")
-    train: dict[str, Any] = {"method": method, "seed": seed, "device": device}
+    if actors < 0:
+        raise ConfigError(f"--actors: expected 0 (sequential) or more, got {actors}")
+    if updates_per_step < 1:
+        raise ConfigError(f"--updates-per-step: expected at least 1, got {updates_per_step}")
+    train: dict[str, Any] = {
+        "method": method,
+        "seed": seed,
+        "device": device,
+        "actors": actors,
+        "updates_per_step": updates_per_step,
+    }
     model: dict[str, Any] = {}
     if episodes is not None:
         train["episodes"] = episodes

@@ -106,8 +106,10 @@ class CsvLog:
     """An append-only CSV log, one flushed row per `write`.
 
     Opening an existing log checks its header and drops a partial trailing line
-    (left by a killed process). `keep` (optional) filters the existing rows on
-    open, e.g. to drop the rows of an episode that a resumed run will redo.
+    (left by a killed process); a log whose header is a prefix of `columns` (written
+    before columns were added at the end) is rewritten with them, empty. `keep`
+    (optional) filters the existing rows on open, e.g. to drop the rows of an episode
+    that a resumed run will redo.
     """
 
     def __init__(
@@ -131,7 +133,8 @@ class CsvLog:
         complete = lines[:-1] if not text.endswith("\n") else lines
         reader = csv.reader(line for line in complete if line)
         header = next(reader, None)
-        if header != self.columns:
+        # A log written before columns were added at the end gets them, empty.
+        if header is None or header != self.columns[: len(header)]:
             raise GsctlError(f"{self.path}: unexpected columns {header}; expected {self.columns}")
         rows = [dict(zip(header, r, strict=False)) for r in reader if len(r) == len(header)]
         if keep is not None:

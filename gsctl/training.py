@@ -18,6 +18,7 @@ and RNG streams continue as if the run had never stopped.
 from __future__ import annotations
 
 import json
+import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -26,9 +27,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import ray
 import torch
 
 from gsctl.actions import succeeded
+from gsctl.actors import (
+    ActorPool,
+    PlayedEpisode,
+    PlayedStep,
+    checked_actors,
+    ray_session,
+    usable_cpus,
+)
 from gsctl.agents.factory import build_learner
 from gsctl.agents.policy import EpsilonGreedyPolicy, Policy
 from gsctl.agents.replay import Transition
@@ -70,6 +80,8 @@ STEP_COLUMNS: tuple[str, ...] = (
     "explored",
     "iteration",
     "reason",
+    "actor",
+    "weights_version",
 )
 """steps.csv columns: the original contract first, then additions (docs/formats.md)."""
 
@@ -89,6 +101,8 @@ EPISODE_COLUMNS: tuple[str, ...] = (
     "completed",
     "iterations",
     "loss_mean",
+    "actor",
+    "weights_version",
 )
 """Training episodes.csv columns: the contract first, then additions."""
 
@@ -162,18 +176,20 @@ class Trainer(EpisodeHook):
         run_dir: Path,
         resume: bool = False,
         episodes: int | None = None,
+        actors: int | None = None,
     ) -> None:
         """Args:
         config: the run's configuration (on resume only its preset and device are used).
         run_dir: the run folder.
         resume: continue the run in `run_dir` from its latest checkpoint.
         episodes: on resume, a new total episode budget (None keeps the stored one).
+        actors: on resume, a new number of actors (None keeps the stored one).
         """
         self.run_dir = Path(run_dir)
         self.ckpt_dir = self.run_dir / "checkpoints"
         self.device = resolve_device(config.train.device)
         if resume:
-            config = self._resume_config(config, episodes)
+            config = self._resume_config(config, episodes, actors)
         elif (self.run_dir / "config.json").exists():
             raise TrainingError(
                 f"{self.run_dir}: already holds a run; use --resume to continue it "
@@ -203,7 +219,7 @@ class Trainer(EpisodeHook):
         self.steps_log = CsvLog(self.run_dir / "steps.csv", STEP_COLUMNS, keep)
         self.episodes_log = CsvLog(self.run_dir / "episodes.csv", EPISODE_COLUMNS, keep)
 
-    def _resume_config(self, requested: Config, episodes: int | None) -> Config:
+    def _resume_config(self, requested: Config, episodes: int | None, actors: int | None) -> Config:
         path = self.run_dir / "config.json"
         if not path.is_file():
             raise TrainingError(f"{self.run_dir}: no config.json here; nothing to resume")
@@ -217,10 +233,12 @@ class Trainer(EpisodeHook):
             raise TrainingError(
                 f"{self.run_dir}: this run uses preset {stored.preset!r}, not {requested.preset!r}"
             )
-        # Only the budget and the device may change on resume; the method stays as it was.
+        # Only the budget, the device and the actors may change on resume; the method stays.
         train: dict[str, Any] = {"device": requested.train.device}
         if episodes is not None:
             train["episodes"] = episodes
+        if actors is not None:
+            train["actors"] = actors
         return stored.with_overrides(train=train)
 
     def _restore(self) -> None:
@@ -304,6 +322,7 @@ class Trainer(EpisodeHook):
         self.losses: list[float] = []
         seed = episode_seed(cfg.train.seed, TRAIN_CATEGORY, self.episode)
         policy = EpsilonGreedyPolicy(self.learner, self.epsilon)
+        version = int(self.learner.iteration)
         result = run_episode(
             self.env, policy, seed, training_reset_options(cfg, seed), self.rng, hooks=(self,)
         )
@@ -315,73 +334,171 @@ class Trainer(EpisodeHook):
             "wall_s": result.wall_s,
             "iterations": int(self.learner.iteration),
             "loss_mean": float(np.mean(self.losses)) if self.losses else float("nan"),
+            "actor": "",
+            "weights_version": version,
         }
         self.wall_s += result.wall_s
         return row
 
     def on_step(self, env: GraspSlideEnv, policy: Policy, step: Step) -> None:
         """The learner's update on the step's transition, and its steps.csv row."""
-        action, outcome = step.decision.action, step.outcome
         transition = Transition(
             color=step.obs["color"],
             height=step.obs["height"],
-            action=action,
+            action=step.decision.action,
             reward=step.reward,
             next_color=step.next_obs["color"],
             next_height=step.next_obs["height"],
             done=step.terminated,
-            success=succeeded(outcome, self.config.rewards),
+            success=succeeded(step.outcome, self.config.rewards),
         )
+        version = int(self.learner.iteration)
+        played = PlayedStep(transition, step.decision.q_value, step.decision.explored, step.outcome)
+        self._train_on(played, step.index, actor="", version=version)
+
+    def _train_on(self, step: PlayedStep, index: int, actor: int | str, version: int) -> None:
+        """`updates_per_step` learner updates for one transition, and its steps.csv row."""
         progress = self.episode / max(1, self.config.train.episodes)
-        loss = float(self.learner.update(transition, progress))
+        loss = float(self.learner.update(step.transition, progress))
+        for _ in range(self.config.train.updates_per_step - 1):
+            self.learner.update(None, progress)
         self.losses.append(loss)
+        action, outcome = step.transition.action, step.outcome
         self.steps_log.write(
             {
                 "episode": self.episode,
-                "step": step.index,
+                "step": index,
                 "action": action.name,
                 "rotation": action.rotation,
                 "row": action.row,
                 "col": action.col,
-                "q_value": step.decision.q_value,
-                "reward": step.reward,
+                "q_value": step.q_value,
+                "reward": step.transition.reward,
                 "grasped": outcome.grasped,
                 "placed": outcome.placed,
                 "changed": outcome.changed,
                 "epsilon": self.epsilon,
                 "loss": loss,
-                "explored": step.decision.explored,
+                "explored": step.explored,
                 "iteration": int(self.learner.iteration),
                 "reason": outcome.reason,
+                "actor": actor,
+                "weights_version": version,
             }
         )
 
-    def run(self, on_episode: Callable[[EpisodeReport], None] | None = None) -> int:
+    def _finish_episode(
+        self, row: dict[str, Any], on_episode: Callable[[EpisodeReport], None] | None
+    ) -> None:
+        """Log a finished episode, count it and save the checkpoint."""
+        self.episodes_log.write(row)
+        self.history.append(
+            {"success_rate": row["success_rate"], "grasp_success": row["grasp_success"]}
+        )
+        self.episode += 1
+        self._save()
+        if on_episode is not None:
+            on_episode(self._report(row))
+
+    def run(
+        self,
+        on_episode: Callable[[EpisodeReport], None] | None = None,
+        address: str | None = None,
+        stop: Callable[[], bool] | None = None,
+    ) -> int:
         """Train until config.train.episodes; returns the number of episodes done.
+
+        Args:
+            on_episode: called after every finished episode.
+            address: with `train.actors`, the Ray cluster to join (None: a local one).
+            stop: asked after every finished episode; True ends the run there.
 
         Raises:
             TrainingInterrupted: on Ctrl-C; everything up to the last finished
                 episode is saved.
+            ClusterError: with actors, the Ray cluster cannot be reached.
         """
-        self.env = GraspSlideEnv(self.config, seed=self.config.train.seed)
         try:
-            while self.episode < self.config.train.episodes:
-                row = self.run_episode()
-                self.episodes_log.write(row)
-                self.history.append(
-                    {"success_rate": row["success_rate"], "grasp_success": row["grasp_success"]}
-                )
-                self.episode += 1
-                self._save()
-                if on_episode is not None:
-                    on_episode(self._report(row))
+            if self.config.train.actors > 0:
+                self._run_with_actors(on_episode, address, stop)
+            else:
+                self._run_sequential(on_episode, stop)
         except KeyboardInterrupt:
             raise TrainingInterrupted(self.run_dir, self.episode) from None
         finally:
-            self.env.close()
             self.steps_log.close()
             self.episodes_log.close()
         return self.episode
+
+    def _run_sequential(
+        self, on_episode: Callable[[EpisodeReport], None] | None, stop: Callable[[], bool] | None
+    ) -> None:
+        self.env = GraspSlideEnv(self.config, seed=self.config.train.seed)
+        try:
+            while self.episode < self.config.train.episodes and not (stop and stop()):
+                self._finish_episode(self.run_episode(), on_episode)
+        finally:
+            self.env.close()
+
+    def _publish(self) -> tuple[Any, int]:
+        """The weights as a Ray object for the actors, and their version (update count)."""
+        weights = {k: v.detach().cpu() for k, v in self.learner.qnet.state_dict().items()}
+        return ray.put(weights), int(self.learner.iteration)
+
+    def _run_with_actors(
+        self,
+        on_episode: Callable[[EpisodeReport], None] | None,
+        address: str | None,
+        stop: Callable[[], bool] | None,
+    ) -> None:
+        """Actors play the episodes in order; this process learns from each in order."""
+        cfg = self.config
+        total = cfg.train.episodes
+        actors = checked_actors(cfg.train.actors, address)
+        with ray_session(address, usable_cpus()):
+            pool = ActorPool(cfg, actors)
+            try:
+                weights, version = self._publish()
+                handed_out = self.episode
+                finished: dict[int, PlayedEpisode] = {}
+                clock = time.perf_counter()
+                while self.episode < total and not (stop and stop()):
+                    while pool.idle and handed_out < total:
+                        seed = episode_seed(cfg.train.seed, TRAIN_CATEGORY, handed_out)
+                        options = training_reset_options(cfg, seed)
+                        epsilon = epsilon_for(cfg, handed_out)
+                        pool.start(handed_out, seed, options, epsilon, weights, version)
+                        handed_out += 1
+                    played = pool.next_finished()
+                    finished[played.episode] = played
+                    while self.episode in finished:
+                        row = self._learn_from(finished.pop(self.episode))
+                        now = time.perf_counter()
+                        self.wall_s += now - clock
+                        clock = now
+                        self._finish_episode(row, on_episode)
+                        if self.learner.iteration - version >= cfg.train.publish_every:
+                            weights, version = self._publish()
+            finally:
+                pool.close()
+
+    def _learn_from(self, played: PlayedEpisode) -> dict[str, Any]:
+        """Train on every transition of an actor's episode; its episodes.csv row."""
+        self.epsilon = epsilon_for(self.config, played.episode)
+        self.losses = []
+        for index, step in enumerate(played.steps):
+            self._train_on(step, index, played.actor, played.weights_version)
+        metrics = episode_metrics(played.objects, [step.outcome for step in played.steps])
+        return {
+            "episode": played.episode,
+            **{k: metrics[k] for k in EPISODE_COLUMNS if k in metrics},
+            "epsilon": self.epsilon,
+            "wall_s": played.wall_s,
+            "iterations": int(self.learner.iteration),
+            "loss_mean": float(np.mean(self.losses)) if self.losses else float("nan"),
+            "actor": played.actor,
+            "weights_version": played.weights_version,
+        }
 
     def _report(self, row: dict[str, Any]) -> EpisodeReport:
         sr = [h["success_rate"] for h in self.history]

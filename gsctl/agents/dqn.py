@@ -106,28 +106,33 @@ class PixelwiseLearner:
             return epsilon_greedy(self._values(kept[2]), epsilon, rng)
         return epsilon_greedy(self.q_maps(obs), epsilon, rng)
 
-    def update(self, transition: Transition, progress: float | None = None) -> float:
+    def update(self, transition: Transition | None, progress: float | None = None) -> float:
         """Train on the new transition plus k replayed ones; store the new one.
 
         Args:
-            transition: The step just taken.
+            transition: The step just taken; None makes a replay-only update of k + 1
+                replayed transitions (the extra updates of `train.updates_per_step`).
             progress: Training progress in [0, 1] (e.g. episode / episodes); anneals
                 beta from `replay_beta_start` to 1. None keeps the last value given.
 
         Returns:
-            The optimised loss: mean over the batch of weight x per-sample loss.
+            The optimised loss: mean over the batch of weight x per-sample loss (NaN when
+            a replay-only update finds the memory empty).
         """
         train = self.config.train
         if progress is not None:
             self.progress = float(progress)
+        fresh = [] if transition is None else [transition]
         indices, replayed, weights = self.replay.sample(
-            train.replay_batch, beta_at(self.progress, train.replay_beta_start)
+            train.replay_batch + 1 - len(fresh), beta_at(self.progress, train.replay_beta_start)
         )
-        batch = [transition, *replayed]
+        batch = [*fresh, *replayed]
+        if not batch:
+            return float("nan")
         self._kept = None
         targets = torch.as_tensor(self._targets(batch), dtype=torch.float32, device=self.device)
         sample_weights = torch.as_tensor(
-            np.concatenate([[1.0], weights]), dtype=torch.float32, device=self.device
+            np.concatenate([[1.0] * len(fresh), weights]), dtype=torch.float32, device=self.device
         )
 
         self.qnet.train()
@@ -148,8 +153,11 @@ class PixelwiseLearner:
         self.optimizer.step()
 
         errors = self._errors(predicted.detach(), targets)
-        self.replay.update_priorities(indices, errors[1:])
-        self.replay.add(transition, priority=float(errors[0]))
+        self.replay.update_priorities(indices, errors[len(fresh) :])
+        if transition is not None:
+            self.replay.add(transition, priority=float(errors[0]))
+        else:
+            self._kept = None  # the kept maps belong to a replayed state, not the next one
         self.iteration += 1
         self._after_step()
         return float(loss.detach())
