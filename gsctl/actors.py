@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -78,10 +79,26 @@ def checked_actors(actors: int, address: str | None) -> int:
     return usable_cpus()
 
 
+PROBE_TIMEOUT_S = 5.0
+"""How long to try a TCP connection to a cluster's HOST:PORT before giving up, seconds."""
+
+
+def _probe(address: str) -> None:
+    """Fail fast on a HOST:PORT nobody listens on (Ray itself retries for minutes)."""
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit():
+        raise ClusterError(f"--address: expected auto or HOST:PORT, got {address!r}")
+    try:
+        socket.create_connection((host or "127.0.0.1", int(port)), PROBE_TIMEOUT_S).close()
+    except OSError as exc:
+        raise ClusterError(f"cannot reach the Ray cluster at {address} ({exc})") from None
+
+
 @contextmanager
 def ray_session(address: str | None, cpus: int) -> Iterator[None]:
-    """Ray for the duration of a command: a local instance with `cpus` CPUs (stopped on
-    exit), or the cluster at `address`.
+    """Ray for the duration of a command: a local instance with `cpus` CPUs on the
+    loopback address (stopped on exit), or the running cluster at `address` ("auto", or
+    HOST:PORT of its head node). Inside a session already open, nothing changes.
 
     Raises:
         ClusterError: the cluster at `address` cannot be reached.
@@ -89,6 +106,8 @@ def ray_session(address: str | None, cpus: int) -> Iterator[None]:
     if ray.is_initialized():
         yield
         return
+    if address not in (None, "auto"):
+        _probe(address)
     try:
         if address is None:
             ray.init(
@@ -96,6 +115,7 @@ def ray_session(address: str | None, cpus: int) -> Iterator[None]:
                 include_dashboard=False,
                 logging_level=logging.ERROR,
                 log_to_driver=False,
+                _node_ip_address="127.0.0.1",
             )
         else:
             ray.init(address=address, logging_level=logging.ERROR, log_to_driver=False)

@@ -12,7 +12,7 @@ import json
 import math
 import sys
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from datetime import datetime
 from enum import StrEnum
 from pathlib import Path
@@ -26,6 +26,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from gsctl import __version__
+from gsctl.actors import ray_session, usable_cpus
 from gsctl.agents.rules import describe_rules
 from gsctl.bench import bench_table, run_bench
 from gsctl.checkpoints import DEFAULT_CHECKPOINT, ship_checkpoint
@@ -53,6 +54,7 @@ from gsctl.training import (
     TrainingError,
     TrainingInterrupted,
     default_run_dir,
+    stored_actors,
     stored_preset,
 )
 from gsctl.visualize import write_training_curve
@@ -275,21 +277,25 @@ def train(
             updates_per_step=updates_per_step,
         )
         folder = run_dir or default_run_dir(config)
-        trainer = Trainer(config, folder, resume=resume, episodes=episodes, actors=actors)
-        total = trainer.config.train.episodes
-        console.print(
-            f"training {trainer.config.train.method} ({trainer.config.preset}, "
-            f"{trainer.config.model.backbone}) in {trainer.run_dir}: "
-            f"episodes {trainer.episode}..{total}"
-        )
-        try:
-            _train_with_progress(trainer, quiet, address)
-        except TrainingInterrupted as stop:
-            err_console.print(
-                f"interrupted: {stop.episode} episodes saved; continue with "
-                f"gsctl train --resume --run-dir {stop.run_dir}"
+        # With actors, Ray is reached before anything is written to the run folder.
+        parallel = bool(actors) or (resume and actors is None and stored_actors(folder) > 0)
+        with ray_session(address, usable_cpus()) if parallel else nullcontext():
+            trainer = Trainer(config, folder, resume=resume, episodes=episodes, actors=actors)
+            total = trainer.config.train.episodes
+            console.print(
+                f"training {trainer.config.train.method} ({trainer.config.preset}, "
+                f"{trainer.config.model.backbone}) in {trainer.run_dir}: "
+                f"episodes {trainer.episode}..{total}"
+                + (f", {trainer.config.train.actors} actors" if trainer.config.train.actors else "")
             )
-            raise typer.Exit(130) from None
+            try:
+                _train_with_progress(trainer, quiet, address)
+            except TrainingInterrupted as stop:
+                err_console.print(
+                    f"interrupted: {stop.episode} episodes saved; continue with "
+                    f"gsctl train --resume --run-dir {stop.run_dir}"
+                )
+                raise typer.Exit(130) from None
         console.print(f"done: {trainer.episode} episodes in {trainer.run_dir}")
 
 

@@ -512,6 +512,15 @@ class Trainer(EpisodeHook):
         )
 
 
+def stored_actors(run_dir: Path) -> int:
+    """`train.actors` in a run folder's config.json; 0 when there is none to read."""
+    try:
+        value = json.loads((Path(run_dir) / "config.json").read_text())["train"]["actors"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0
+    return value if isinstance(value, int) else 0
+
+
 def stored_preset(run_dir: Path) -> str | None:
     """The preset name in a run folder's config.json; None when there is none to read."""
     try:

@@ -1,0 +1,130 @@
+"""Training with actors on a real local Ray instance: order, logs, resume, dead actors."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import ray
+
+from gsctl.actors import ActorPool, checked_actors, ray_session, usable_cpus
+from gsctl.checkpoints import load_checkpoint
+from gsctl.config import smoke
+from gsctl.results import read_csv
+from gsctl.rollout import TRAIN_CATEGORY, episode_seed, training_reset_options
+from gsctl.training import Trainer
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """One local Ray instance on 2 CPUs for the module's tests."""
+    with ray_session(None, 2):
+        yield
+
+
+def check_logs(run: Path, episodes: int, updates_per_step: int = 1) -> list[dict[str, str]]:
+    """Every episode once, in order, every action once, counters continuous; the rows."""
+    rows = read_csv(run / "episodes.csv")
+    steps = read_csv(run / "steps.csv")
+    assert [int(r["episode"]) for r in rows] == list(range(episodes))
+    keys = [(int(r["episode"]), int(r["step"])) for r in steps]
+    assert len(keys) == len(set(keys)), "duplicated steps"
+    for row in rows:
+        mine = sorted(s for e, s in keys if e == int(row["episode"]))
+        assert mine == list(range(int(row["actions"]))), f"gap in episode {row['episode']}"
+    iterations = [int(r["iteration"]) for r in steps]
+    assert iterations == [updates_per_step * i for i in range(1, len(steps) + 1)]
+    return rows
+
+
+@pytest.mark.slow
+def test_actors_play_the_sequential_runs_scenes_and_the_learner_takes_them_in_order(
+    tmp_path, local_ray
+):
+    config = smoke().with_overrides(train={"episodes": 4, "actors": 2})
+    trainer = Trainer(config, tmp_path / "run")
+    assert trainer.run() == 4
+    rows = check_logs(tmp_path / "run", 4)
+    assert {r["actor"] for r in rows} <= {"0", "1"}
+    versions = [int(r["weights_version"]) for r in rows]
+    assert versions[0] == 0 and versions == sorted(versions)
+    # The scenes are the sequential run's: same object counts from the same episode seeds.
+    for row in rows:
+        seed = episode_seed(config.train.seed, TRAIN_CATEGORY, int(row["episode"]))
+        assert int(row["objects"]) == training_reset_options(config, seed)["objects"]
+    stored = json.loads((tmp_path / "run" / "config.json").read_text())["train"]
+    assert stored["actors"] == 2 and stored["publish_every"] == config.train.publish_every
+    progress = load_checkpoint(tmp_path / "run" / "checkpoints" / "latest.pt")["progress"]
+    assert progress["episode"] == 4 and progress["iteration"] == int(rows[-1]["iterations"])
+
+
+@pytest.mark.slow
+def test_each_transition_gets_updates_per_step_updates(tmp_path):
+    config = smoke().with_overrides(train={"episodes": 1, "updates_per_step": 3})
+    Trainer(config, tmp_path / "run").run()
+    check_logs(tmp_path / "run", 1, updates_per_step=3)
+
+
+@pytest.mark.slow
+def test_a_dead_actor_is_replaced_and_its_episode_played_again(local_ray):
+    config = smoke()
+    pool = ActorPool(config, 1)
+    try:
+        seed = episode_seed(0, TRAIN_CATEGORY, 0)
+        # Version -1 is what a new actor holds: it plays with its own initial weights.
+        pool.start(0, seed, training_reset_options(config, seed), 0.0, ray.put({}), -1)
+        ray.kill(pool.actors[0], no_restart=True)
+        played = pool.next_finished()
+    finally:
+        pool.close()
+    assert pool.restarts == 1 and played.episode == 0 and played.steps
+    assert pool.idle == [0]
+
+
+@pytest.mark.slow
+def test_a_killed_actors_run_resumes_without_gaps(tmp_path):
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "gsctl", "train", "--preset", "smoke", "--episodes", "6",
+           "--actors", "2", "--run-dir", str(run), "--quiet"]  # fmt: skip
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
+    )
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline:
+        path = run / "episodes.csv"
+        if path.is_file() and len(read_csv(path)) >= 2:
+            break
+        assert proc.poll() is None, proc.stderr.read().decode()
+        time.sleep(0.2)
+    time.sleep(0.5)
+    os.killpg(proc.pid, signal.SIGKILL)  # the learner and everything it started
+    proc.wait()
+    saved = load_checkpoint(run / "checkpoints" / "latest.pt")["progress"]
+    assert 2 <= saved["episode"] < 6
+    done = subprocess.run([*cmd, "--resume"], env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    check_logs(run, 6)
+
+
+def test_an_unreachable_cluster_is_one_line_and_writes_nothing(tmp_path):
+    run = tmp_path / "run"
+    # A fresh process: this one may hold a local Ray instance, which a command would join.
+    cmd = [sys.executable, "-m", "gsctl", "train", "--preset", "smoke", "--actors", "1",
+           "--address", "127.0.0.1:1", "--run-dir", str(run)]  # fmt: skip
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr
+    assert result.stderr.strip().startswith("error: cannot reach the Ray cluster at 127.0.0.1:1")
+    assert not run.exists()
+
+
+def test_more_actors_than_cpus_warn_and_use_the_cpus():
+    with pytest.warns(UserWarning, match="usable CPUs"):
+        assert checked_actors(usable_cpus() + 3, None) == usable_cpus()
+    assert checked_actors(usable_cpus() + 3, "auto") == usable_cpus() + 3
