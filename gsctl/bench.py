@@ -64,6 +64,7 @@ import re
 import statistics
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -77,6 +78,7 @@ import torch
 from rich.table import Table
 
 from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, slide_direction
+from gsctl.actors import usable_cpus
 from gsctl.agents.factory import build_learner
 from gsctl.agents.greedy import GreedyQPolicy
 from gsctl.agents.heuristic import FINGERTIP_RADIUS_M, OCCUPIED_M, HeuristicPolicy, find_blobs
@@ -90,7 +92,7 @@ from gsctl.model.qnet import QNetwork, argmax_action
 from gsctl.results import atomic_write_text
 from gsctl.rollout import EpisodeHook, run_episode
 from gsctl.sim.env import GraspSlideEnv
-from gsctl.training import resolve_device
+from gsctl.training import Trainer, resolve_device
 
 BENCH_OBJECTS = 10
 """Objects in the benchmark clutters (the paper's training N)."""
@@ -136,6 +138,10 @@ SERIES: tuple[tuple[str, str], ...] = (
     ("memory_standard_mb", "MiB"),
     ("memory_efficient_mb", "MiB"),
     ("memory_efficient_speed_ratio", "x"),
+    ("iterations_per_hour_sequential", "/h"),
+    ("iterations_per_hour_actors", "/h"),
+    ("updates_per_hour_actors", "/h"),
+    ("throughput_ratio", "x"),
 )
 """Measured figures in report order, with their units; each has _min and _max companions."""
 SETTINGS: tuple[str, ...] = (
@@ -146,6 +152,10 @@ SETTINGS: tuple[str, ...] = (
     "rotations",
     "memory_input_px",
     "memory_padded_px",
+    "throughput_seconds",
+    "throughput_actors",
+    "throughput_episodes_sequential",
+    "throughput_episodes_actors",
 )
 """Numbers that describe the run rather than measure it."""
 
@@ -688,8 +698,67 @@ def measure_episode(
 # --- the whole benchmark -----------------------------------------------------------------------
 
 
-BENCH_PARTS: tuple[str, ...] = ("decision", "train", "sim", "memory")
+BENCH_PARTS: tuple[str, ...] = ("decision", "train", "sim", "memory", "throughput")
 """Groups of measurements `gsctl bench --only` can select."""
+DEFAULT_PARTS: tuple[str, ...] = ("decision", "train", "sim", "memory")
+"""What `gsctl bench` measures without --only (throughput trains for minutes: ask for it)."""
+THROUGHPUT_SECONDS = 300.0
+"""Wall seconds of each of the two training runs of the throughput measurement."""
+
+
+def _train_for(config: Config, seconds: float, folder: Path) -> tuple[int, int, float]:
+    """Train `config` in `folder` for about `seconds` of wall clock (the run stops after
+    the first episode that ends past it); (iterations, episodes, elapsed seconds)."""
+    trainer = Trainer(config, folder)
+    start = time.perf_counter()
+    episodes = trainer.run(stop=lambda: time.perf_counter() - start >= seconds)
+    return int(trainer.learner.iteration), episodes, time.perf_counter() - start
+
+
+def measure_throughput(
+    config: Config, seconds: float, log: Callable[[str], None]
+) -> dict[str, float]:
+    """Training iterations per hour of wall clock, sequential and with actors, in one run.
+
+    Both train the preset from the same seed for the same wall time, torch on one thread
+    in the learner (as training runs share the cores): first the sequential loop, then
+    one actor per usable CPU on a local Ray instance (started and stopped inside the
+    measured time, as a user's run starts it). An iteration is one collected transition;
+    with actors each is trained on `updates_per_step` times.
+
+    Returns:
+        iterations_per_hour_sequential, iterations_per_hour_actors,
+        updates_per_hour_actors, throughput_ratio (actors / sequential), and the
+        settings throughput_seconds, throughput_actors and the episodes each run played.
+    """
+    actors = usable_cpus()
+    base = config.with_overrides(train={"seed": BENCH_SEED, "episodes": 100_000, "device": "cpu"})
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with tempfile.TemporaryDirectory(prefix="gsctl-throughput-") as tmp:
+            log(f"throughput: sequential training for {seconds:.0f} s ...")
+            seq_iterations, seq_episodes, seq_s = _train_for(base, seconds, Path(tmp) / "seq")
+            log(f"  {seq_iterations} iterations, {seq_episodes} episodes in {seq_s:.0f} s")
+            log(f"throughput: {actors} actors and a learner for {seconds:.0f} s ...")
+            parallel = base.with_overrides(train={"actors": actors})
+            act_iterations, act_episodes, act_s = _train_for(parallel, seconds, Path(tmp) / "act")
+            log(f"  {act_iterations} updates, {act_episodes} episodes in {act_s:.0f} s")
+    finally:
+        torch.set_num_threads(threads)
+    per_step = parallel.train.updates_per_step
+    sequential = 3600.0 * seq_iterations / seq_s
+    with_actors = 3600.0 * act_iterations / per_step / act_s
+    return {
+        "iterations_per_hour_sequential": sequential,
+        "iterations_per_hour_actors": with_actors,
+        "updates_per_hour_actors": 3600.0 * act_iterations / act_s,
+        "throughput_ratio": with_actors / sequential if sequential > 0 else math.nan,
+        "throughput_seconds": seconds,
+        "throughput_actors": actors,
+        "throughput_episodes_sequential": seq_episodes,
+        "throughput_episodes_actors": act_episodes,
+    }
 
 
 def _measure_all(
@@ -698,7 +767,8 @@ def _measure_all(
     dev: torch.device,
     repeat: int,
     log: Callable[[str], None],
-    parts: frozenset[str] = frozenset(BENCH_PARTS),
+    parts: frozenset[str] = frozenset(DEFAULT_PARTS),
+    throughput_seconds: float = THROUGHPUT_SECONDS,
 ) -> None:
     """The measurements of `run_bench` named in `parts`, added to `results`."""
     qnet = build_network(config, dev)
@@ -717,6 +787,8 @@ def _measure_all(
         _measure_sim_parts(results, config, qnet, repeat, log)
     if "memory" in parts:
         _measure_memory_part(results, config, dev, repeat, log)
+    if "throughput" in parts:
+        results.update(measure_throughput(config, throughput_seconds, log))
 
 
 def _measure_sim_parts(
@@ -773,6 +845,7 @@ def run_bench(
     json_path: Path | None = None,
     log: Callable[[str], None] = print,
     only: Sequence[str] | None = None,
+    throughput_seconds: float = THROUGHPUT_SECONDS,
 ) -> dict[str, Any]:
     """Run the measurements and return (and optionally write) the results.
 
@@ -782,8 +855,9 @@ def run_bench(
         repeat: timed repetitions of each measurement.
         json_path: where to write the results as JSON (atomically), or None.
         log: receives one progress line per step.
-        only: groups of BENCH_PARTS to measure (None: all), e.g. ["decision"] for the
-            paper preset on a CPU, whose simulated episode takes many minutes.
+        only: groups of BENCH_PARTS to measure (None: DEFAULT_PARTS), e.g. ["decision"]
+            for the paper preset on a CPU, whose simulated episode takes many minutes.
+        throughput_seconds: wall seconds of each training run of "throughput".
 
     Returns:
         {"preset", "device", "machine", "backbone"} strings and numbers: every SERIES name with its
@@ -795,7 +869,7 @@ def run_bench(
     """
     if repeat < 1:
         raise BenchError(f"--repeat must be at least 1, got {repeat}")
-    parts = frozenset(only or BENCH_PARTS)
+    parts = frozenset(only or DEFAULT_PARTS)
     unknown = sorted(parts - set(BENCH_PARTS))
     if unknown:
         raise BenchError(f"--only: unknown part {unknown[0]!r}; expected {', '.join(BENCH_PARTS)}")
@@ -815,7 +889,7 @@ def run_bench(
     }
     log(f"bench {config.preset} on {results['machine']}, device {dev}, {repeat} repetitions")
     try:
-        _measure_all(results, config, dev, repeat, log, parts)
+        _measure_all(results, config, dev, repeat, log, parts, throughput_seconds)
     finally:
         torch.set_num_threads(previous)
     if json_path is not None:

@@ -558,8 +558,15 @@ def bench(
     json_path: Annotated[Path | None, typer.Option("--json", help="Write results as JSON.")] = None,
     only: Annotated[
         list[str] | None,
-        typer.Option(help="Measure only these parts: decision, train, sim, memory (repeatable)."),
+        typer.Option(
+            help="Measure only these parts: decision, train, sim, memory, throughput "
+            "(repeatable; default all but throughput, which trains for minutes)."
+        ),
     ] = None,
+    seconds: Annotated[
+        float,
+        typer.Option(min=10.0, help="Wall seconds of each training run of --only throughput."),
+    ] = 300.0,
 ) -> None:
     """Measure decision, training-step and simulation speed, and the optimisation ratios."""
     with user_errors():
@@ -567,7 +574,13 @@ def bench(
         if backbone is not None:
             config = config.with_overrides(model={"backbone": checked_backbone(backbone)})
         results = run_bench(
-            config, device=device, repeat=repeat, json_path=json_path, log=_log, only=only
+            config,
+            device=device,
+            repeat=repeat,
+            json_path=json_path,
+            log=_log,
+            only=only,
+            throughput_seconds=seconds,
         )
         console.print(bench_table(results))
 

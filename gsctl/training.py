@@ -435,8 +435,10 @@ class Trainer(EpisodeHook):
     ) -> None:
         self.env = GraspSlideEnv(self.config, seed=self.config.train.seed)
         try:
-            while self.episode < self.config.train.episodes and not (stop and stop()):
+            while self.episode < self.config.train.episodes:
                 self._finish_episode(self.run_episode(), on_episode)
+                if stop is not None and stop():
+                    break
         finally:
             self.env.close()
 
@@ -462,7 +464,8 @@ class Trainer(EpisodeHook):
                 handed_out = self.episode
                 finished: dict[int, PlayedEpisode] = {}
                 clock = time.perf_counter()
-                while self.episode < total and not (stop and stop()):
+                stopped = False
+                while self.episode < total and not stopped:
                     while pool.idle and handed_out < total:
                         seed = episode_seed(cfg.train.seed, TRAIN_CATEGORY, handed_out)
                         options = training_reset_options(cfg, seed)
@@ -479,6 +482,7 @@ class Trainer(EpisodeHook):
                         self._finish_episode(row, on_episode)
                         if self.learner.iteration - version >= cfg.train.publish_every:
                             weights, version = self._publish()
+                        stopped = stopped or (stop is not None and stop())
             finally:
                 pool.close()
 

@@ -14,6 +14,7 @@ import pytest
 import ray
 
 from gsctl.actors import ActorPool, checked_actors, ray_session, usable_cpus
+from gsctl.bench import measure_throughput
 from gsctl.checkpoints import load_checkpoint
 from gsctl.config import smoke
 from gsctl.results import read_csv
@@ -128,3 +129,18 @@ def test_more_actors_than_cpus_warn_and_use_the_cpus():
     with pytest.warns(UserWarning, match="usable CPUs"):
         assert checked_actors(usable_cpus() + 3, None) == usable_cpus()
     assert checked_actors(usable_cpus() + 3, "auto") == usable_cpus() + 3
+
+
+@pytest.mark.slow
+def test_the_throughput_benchmark_trains_both_ways_and_reports_their_ratio():
+    results = measure_throughput(smoke(), 3.0, lambda line: None)
+    for name in ("iterations_per_hour_sequential", "iterations_per_hour_actors"):
+        assert results[name] > 0, name
+    assert results["updates_per_hour_actors"] == results["iterations_per_hour_actors"]
+    ratio = results["iterations_per_hour_actors"] / results["iterations_per_hour_sequential"]
+    assert results["throughput_ratio"] == pytest.approx(ratio)
+    assert results["throughput_actors"] == usable_cpus()
+    assert (
+        results["throughput_episodes_sequential"] >= 1
+        and results["throughput_episodes_actors"] >= 1
+    )
