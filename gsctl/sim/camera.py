@@ -33,6 +33,7 @@ nothing is above it.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -63,6 +64,9 @@ UP_Y = (0.0, 1.0, 0.0)
 """Up vector of the top-down render: image rows grow with -y (flipped afterwards)."""
 UP_Z = (0.0, 0.0, 1.0)
 """Up vector of the perspective camera."""
+VIEW_PAD_PIXELS = 2
+"""Padding of the sensors' footprint (`may_see`) and of the ray pre-selection, in heightmap
+pixels: the colour render's view volume reaches half a pixel past the workspace's edge."""
 
 
 def orthographic_matrix(
@@ -108,16 +112,25 @@ def decode_depth(depth_buffer: np.ndarray, near: float, far: float) -> np.ndarra
 class HeightmapSensor:
     """Top-down colour + height heightmaps of the workspace.
 
+    Only the vertical rays that can hit something other than the ground are cast: a ray
+    whose column meets no other body's bounding box can only hit the ground's top (the belt
+    surface, height 0) or nothing (read as 0 as well), so its answer is known without the
+    ray test that dominates a capture's cost.
+
     Args:
         client: PyBullet client id.
         ws: workspace and heightmap grid (ws.pixels x ws.pixels, ws.pixel_size metres).
         sim: sensor settings (ray start height, perspective camera pose and intrinsics).
+        ground: bodies whose top face is the belt surface (the belt): their hits read 0.
     """
 
-    def __init__(self, client: int, ws: WorkspaceConfig, sim: SimConfig) -> None:
+    def __init__(
+        self, client: int, ws: WorkspaceConfig, sim: SimConfig, ground: Sequence[int] = ()
+    ) -> None:
         self.client = client
         self.ws = ws
         self.sim = sim
+        self.ground = frozenset(int(b) for b in ground)
         self._origin = np.asarray(ws.origin_world, dtype=np.float64)
         self._belt_z = float(ws.origin_world[2])
         n = ws.pixels
@@ -132,13 +145,24 @@ class HeightmapSensor:
         ray_to = np.stack([xs, ys, np.full_like(xs, bottom)], axis=1)
         # Python lists built once: converting 50k rays per capture costs half as much again
         # as testing them.
-        self._ray_batches = [
-            (ray_from[i : i + RAY_BATCH].tolist(), ray_to[i : i + RAY_BATCH].tolist())
-            for i in range(0, len(ray_from), RAY_BATCH)
-        ]
+        self._ray_from = ray_from.tolist()
+        self._ray_to = ray_to.tolist()
         self._ray_count = len(ray_from)
         self._ray_top = top
+        self._ray_bottom = bottom
         self._ray_length = top - bottom
+        # World x of the grid's columns and y of its rows, for the ray pre-selection.
+        self._col_x = centers + self._origin[0]
+        self._row_y = centers + self._origin[1]
+        pad = VIEW_PAD_PIXELS * ws.pixel_size
+        low = self._origin[:2] - ws.half - pad
+        high = self._origin[:2] + ws.half + pad
+        if sim.perspective_camera:
+            # A body can hide part of the workspace from the angled camera only on the way
+            # from its eye to the workspace: inside the hull of the eye and the workspace.
+            eye_xy = (self._origin + np.asarray(sim.perspective_eye))[:2]
+            low, high = np.minimum(low, eye_xy), np.maximum(high, eye_xy)
+        self._footprint = (low, high)
 
         eye = (self._origin[0], self._origin[1], top)
         self._ortho_view = p.computeViewMatrix(
@@ -209,17 +233,57 @@ class HeightmapSensor:
             return rgb, None
         return rgb, np.asarray(depth_buffer, dtype=np.float64).reshape(height, width)
 
+    def may_see(self, low: Sequence[float], high: Sequence[float]) -> bool:
+        """Whether a body within the world box `low`..`high` can show in `capture`.
+
+        The rays and the colour render look only straight down on the workspace, and the
+        angled camera's points count only where they fall on the workspace, so a body
+        outside the footprint of the workspace and the perspective eye together (padded by
+        VIEW_PAD_PIXELS) changes no pixel: adding, moving or removing it leaves the
+        heightmaps as they are.
+        """
+        f_low, f_high = self._footprint
+        return bool(
+            low[0] <= f_high[0]
+            and f_low[0] <= high[0]
+            and low[1] <= f_high[1]
+            and f_low[1] <= high[1]
+        )
+
+    def _rays_to_cast(self) -> np.ndarray:
+        """Flat indices of the rays whose column meets a non-ground body's bounding box."""
+        c = self.client
+        n = self.ws.pixels
+        pad = VIEW_PAD_PIXELS * self.ws.pixel_size
+        mask = np.zeros((n, n), dtype=bool)
+        for index in range(p.getNumBodies(physicsClientId=c)):
+            body = p.getBodyUniqueId(index, physicsClientId=c)
+            if body in self.ground:
+                continue
+            for link in range(-1, p.getNumJoints(body, physicsClientId=c)):
+                low, high = p.getAABB(body, link, physicsClientId=c)
+                if high[2] < self._ray_bottom or low[2] > self._ray_top:
+                    continue
+                cols = (self._col_x >= low[0] - pad) & (self._col_x <= high[0] + pad)
+                rows = (self._row_y >= low[1] - pad) & (self._row_y <= high[1] + pad)
+                if cols.any() and rows.any():
+                    mask[np.ix_(rows, cols)] = True
+        return np.flatnonzero(mask.reshape(-1))
+
     def ray_heights(self) -> np.ndarray:
         """Orthographic heights: (H, W) float32, metres above the belt (0 where nothing is hit)."""
-        fractions = np.empty(self._ray_count, dtype=np.float64)
-        start = 0
-        for ray_from, ray_to in self._ray_batches:
+        # A miss reports fraction 1.0, i.e. the ray's end below the belt; so do the rays left
+        # out, over which only the ground lies: both read 0.
+        fractions = np.ones(self._ray_count, dtype=np.float64)
+        cast = self._rays_to_cast() if self.ground else np.arange(self._ray_count)
+        for start in range(0, len(cast), RAY_BATCH):
+            chosen = cast[start : start + RAY_BATCH].tolist()
+            ray_from = [self._ray_from[i] for i in chosen]
+            ray_to = [self._ray_to[i] for i in chosen]
             hits = p.rayTestBatch(ray_from, ray_to, physicsClientId=self.client)
             if len(hits) != len(ray_from):
                 raise RuntimeError(f"rayTestBatch answered {len(hits)} of {len(ray_from)} rays")
-            # A miss reports fraction 1.0, i.e. the ray's end below the belt.
-            fractions[start : start + len(hits)] = [hit[2] for hit in hits]
-            start += len(hits)
+            fractions[chosen] = [hit[2] for hit in hits]
         heights = self._ray_top - fractions * self._ray_length - self._belt_z
         n = self.ws.pixels
         return _floor_heights(heights).astype(np.float32).reshape(n, n)

@@ -156,7 +156,7 @@ class Cell:
         self._sweep_shape, self._sweep_centre = self._shoulder_sweep()
         self.ready_q = self.elbow_up_q(self.to_world(0.0, 0.0, self.sim.approach_height), 0.0)
         self.basket_q = self.elbow_up_q(self.release_point(), 0.0)
-        self.sensor = HeightmapSensor(c, self.ws, self.sim)
+        self.sensor = HeightmapSensor(c, self.ws, self.sim, ground=(self.belt,))
         self._plan_queries = 0
 
     def elbow_up_q(self, position: Sequence[float], yaw: float) -> np.ndarray:
@@ -513,10 +513,27 @@ class Cell:
             )
 
     def remove(self, body: int) -> None:
-        """Delete one object from the world."""
+        """Delete one object from the world.
+
+        The cached observation stays valid when the object lies where no sensor can see it
+        (`HeightmapSensor.may_see`), as a placed object in the basket does: the heightmaps
+        without it are the ones with it, and the capture that would confirm so is most of
+        an action's sensing time.
+        """
+        low, high = self._body_box(body)
         p.removeBody(body, physicsClientId=self.client)
         self._objects.remove(body)
-        self._invalidate()
+        if self.sensor.may_see(low, high):
+            self._invalidate()
+
+    def _body_box(self, body: int) -> tuple[np.ndarray, np.ndarray]:
+        """World AABB of all of a body's links together."""
+        c = self.client
+        boxes = [
+            p.getAABB(body, link, physicsClientId=c)
+            for link in range(-1, p.getNumJoints(body, physicsClientId=c))
+        ]
+        return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
 
     def remove_lost(self) -> int:
         """Remove the objects in the basket (placed) and those outside the workspace (lost).

@@ -9,7 +9,7 @@ tests, with a planner that only follows the joint-space straight line.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -19,6 +19,10 @@ import ompl.util as ou
 
 from gsctl.sim.bullet import p
 
+AABB_SLACK = 1e-3
+"""Extra clearance of the bounding-box pre-test of a collision check, metres: a pair whose
+boxes lie farther apart than the margin plus this cannot come within the margin, whatever
+the rounding of the exact distance query."""
 DEFAULT_RESOLUTION = 0.02
 """Largest joint change between consecutive waypoints of a returned path, radians."""
 SEED_STRIDE = 7919
@@ -26,6 +30,8 @@ SEED_STRIDE = 7919
 _BASE_LINK = -1
 
 Validity = Callable[[np.ndarray], bool]
+Box = tuple[float, float, float, float, float, float]
+"""An axis-aligned box: low x, y, z, then high x, y, z, metres."""
 
 
 class CollisionChecker:
@@ -74,6 +80,61 @@ class CollisionChecker:
         else:
             self.self_pairs = self.separated_pairs()
         self.checks = 0
+        self._obstacle_links = {
+            obstacle: [_BASE_LINK, *range(p.getNumJoints(obstacle, physicsClientId=client))]
+            for obstacle in self.obstacles
+        }
+        self._boxes_usable = self._can_bound()
+
+    def _can_bound(self) -> bool:
+        """Whether every checked link and obstacle link has a bounding box PyBullet reports.
+
+        A link without collision geometry makes getAABB fail; such a checker keeps to the
+        exact queries alone.
+        """
+        try:
+            for link in self.links:
+                p.getAABB(self.body, link, physicsClientId=self.client)
+            for obstacle, links in self._obstacle_links.items():
+                for link in links:
+                    p.getAABB(obstacle, link, physicsClientId=self.client)
+        except p.error:
+            return False
+        return True
+
+    def _link_boxes(self) -> dict[int, Box]:
+        """World AABBs of the checked links, each padded by the margin and AABB_SLACK."""
+        pad = self.margin + AABB_SLACK
+        boxes = {}
+        for link in self.links:
+            low, high = p.getAABB(self.body, link, physicsClientId=self.client)
+            boxes[link] = (
+                low[0] - pad,
+                low[1] - pad,
+                low[2] - pad,
+                high[0] + pad,
+                high[1] + pad,
+                high[2] + pad,
+            )
+        return boxes
+
+    def _obstacle_box(self, obstacle: int) -> Box:
+        """World AABB of all of an obstacle's links together (unpadded)."""
+        lows, highs = zip(
+            *(
+                p.getAABB(obstacle, link, physicsClientId=self.client)
+                for link in self._obstacle_links[obstacle]
+            ),
+            strict=True,
+        )
+        return (
+            min(b[0] for b in lows),
+            min(b[1] for b in lows),
+            min(b[2] for b in lows),
+            max(b[0] for b in highs),
+            max(b[1] for b in highs),
+            max(b[2] for b in highs),
+        )
 
     def separated_pairs(self) -> list[tuple[int, int]]:
         """Pairs of checked links that are not parent and child and are apart right now."""
@@ -110,14 +171,34 @@ class CollisionChecker:
             p.resetJointState(self.body, joint, float(value), physicsClientId=self.client)
 
     def in_collision_at_current(self) -> bool:
-        """Whether the robot, as it stands now, is closer than `margin` to an obstacle or itself."""
+        """Whether the robot, as it stands now, is closer than `margin` to an obstacle or itself.
+
+        The exact distance queries (getClosestPoints) dominate a check's cost, and most pairs
+        are far apart: a pair whose bounding boxes, padded by more than the margin, do not
+        overlap cannot be within the margin, so its query is skipped. The answer is the same
+        as querying every pair.
+        """
+        boxes = self._link_boxes() if self._boxes_usable and self.links else None
+        robot_box = _union(boxes.values()) if boxes else None
         for obstacle in self.obstacles:
+            if boxes is not None:
+                box = self._obstacle_box(obstacle)
+                if not _overlap(robot_box, box) or not any(
+                    _overlap(link_box, box) for link_box in boxes.values()
+                ):
+                    continue
             for point in p.getClosestPoints(
                 self.body, obstacle, self.margin, physicsClientId=self.client
             ):
                 if point[3] in self.links:
                     return True
-        return any(self._pair_close(a, b) for a, b in self.self_pairs)
+        for a, b in self.self_pairs:
+            # Both boxes are padded, so apart boxes are more than twice the padding apart.
+            if boxes is not None and a in boxes and b in boxes and not _overlap(boxes[a], boxes[b]):
+                continue
+            if self._pair_close(a, b):
+                return True
+        return False
 
     def is_valid(self, q: Sequence[float]) -> bool:
         """Whether configuration `q` (radians) is collision-free; leaves the joints at `q`."""
@@ -128,6 +209,31 @@ class CollisionChecker:
     def path_is_valid(self, path: Sequence[Sequence[float]]) -> bool:
         """Whether every waypoint of `path` is valid (joints left at the last one checked)."""
         return all(self.is_valid(q) for q in path)
+
+
+def _overlap(a: Box, b: Box) -> bool:
+    """Whether two axis-aligned boxes (low x, y, z, high x, y, z) intersect; touching counts."""
+    return (
+        a[0] <= b[3]
+        and b[0] <= a[3]
+        and a[1] <= b[4]
+        and b[1] <= a[4]
+        and a[2] <= b[5]
+        and b[2] <= a[5]
+    )
+
+
+def _union(boxes: Iterable[Box]) -> Box:
+    """The smallest axis-aligned box holding all of `boxes`."""
+    boxes = list(boxes)
+    return (
+        min(b[0] for b in boxes),
+        min(b[1] for b in boxes),
+        min(b[2] for b in boxes),
+        max(b[3] for b in boxes),
+        max(b[4] for b in boxes),
+        max(b[5] for b in boxes),
+    )
 
 
 def interpolate(a: np.ndarray, b: np.ndarray, resolution: float) -> list[np.ndarray]:
