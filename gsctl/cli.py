@@ -97,12 +97,21 @@ PresetOption = Annotated[
 SeedOption = Annotated[int, typer.Option(help="Evaluation seed.")]
 OutOption = Annotated[Path | None, typer.Option(help="Output folder for the CSV files.")]
 PolicyOption = Annotated[PolicyName, typer.Option(help="Policy to evaluate.")]
-WorkersOption = Annotated[int, typer.Option(min=1, help="Parallel episode processes.")]
+WorkersOption = Annotated[
+    int, typer.Option(min=1, help="Parallel episode processes (Ray tasks when above 1).")
+]
 LearnOption = Annotated[
     bool, typer.Option("--learn", help="Test-time learning within each episode (VPG).")
 ]
 DeviceOption = Annotated[str, typer.Option(help="auto, cpu or cuda.")]
 GuiOption = Annotated[bool, typer.Option("--gui", help="Open PyBullet's window.")]
+AddressOption = Annotated[
+    str | None,
+    typer.Option(
+        help="Ray cluster for the parallel work: auto or HOST:PORT of its head node "
+        "(default: a local Ray instance, started and stopped here)."
+    ),
+]
 RulesOption = Annotated[
     str | None,
     typer.Option(
@@ -239,10 +248,7 @@ def train(
     updates_per_step: Annotated[
         int, typer.Option(min=1, help="Learner updates per collected transition.")
     ] = 1,
-    address: Annotated[
-        str | None,
-        typer.Option(help="Ray cluster to join with --actors: auto or HOST:PORT (default: local)."),
-    ] = None,
+    address: AddressOption = None,
 ) -> None:
     """Train G&S (or the supervised baseline) in the simulated work cell."""
     if threads is not None:
@@ -373,6 +379,7 @@ def _evaluate_and_print(
     workers: int,
     title: str,
     recorder: EpisodeRecorder | None = None,
+    address: str | None = None,
 ) -> None:
     with Progress(
         TextColumn(f"[bold]{title}"),
@@ -392,6 +399,7 @@ def _evaluate_and_print(
             workers if recorder is None else 1,
             recorder,
             lambda row: progress.advance(task),
+            address,
         )
     if recorder is not None:
         recorder.close()
@@ -424,6 +432,7 @@ def eval_command(
     rules: RulesOption = None,
     device: DeviceOption = "auto",
     gui: GuiOption = False,
+    address: AddressOption = None,
 ) -> None:
     """Evaluate a policy greedily on clutter densities and scenario files."""
     with user_errors():
@@ -437,7 +446,7 @@ def eval_command(
         spec = policy_spec(policy.value, checkpoint, preset_name.value, device, rules, learn, gui)
         folder = out or Path("results") / f"eval-{policy.value}-{_stamp()}"
         recorder = EpisodeRecorder(record, heatmaps) if record or heatmaps else None
-        _evaluate_and_print(spec, jobs, categories, folder, workers, "eval", recorder)
+        _evaluate_and_print(spec, jobs, categories, folder, workers, "eval", recorder, address)
 
 
 app.command("evaluate", help="Alias of `gsctl eval`.")(eval_command)
@@ -455,13 +464,16 @@ def test_clutter(
     learn: LearnOption = False,
     rules: RulesOption = None,
     device: DeviceOption = "auto",
+    address: AddressOption = None,
 ) -> None:
     """The paper's Table 1: min, medium, max clutter and the complicated scenarios."""
     with user_errors():
         jobs, categories = plan_evaluation(list(CATEGORIES), [], episodes, seed)
         spec = policy_spec(policy.value, checkpoint, preset_name.value, device, rules, learn)
         folder = out or Path("results") / f"test-clutter-{policy.value}-{_stamp()}"
-        _evaluate_and_print(spec, jobs, categories, folder, workers, "test-clutter")
+        _evaluate_and_print(
+            spec, jobs, categories, folder, workers, "test-clutter", address=address
+        )
 
 
 @app.command("rules")
@@ -502,6 +514,7 @@ def compare(
         bool, typer.Option("--no-eval", help="Compare the training curves only (no evaluation).")
     ] = False,
     rules: RulesOption = None,
+    address: AddressOption = None,
 ) -> None:
     """Train and evaluate variants side by side (G&S, baseline, ResNet, ablations)."""
     with user_errors():
@@ -521,6 +534,7 @@ def compare(
             jobs=jobs,
             log=_log,
             evaluate_variants=not no_eval,
+            address=address,
         )
         console.print(table)
         console.print(f"wrote {folder}")

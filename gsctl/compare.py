@@ -44,16 +44,17 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import multiprocessing
-import queue
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import ray
 import torch
+from ray.util.queue import Empty, Queue
 from rich.table import Table
 
+from gsctl.actors import ray_session
 from gsctl.agents.rules import parse_rules
 from gsctl.bench import available_cores
 from gsctl.config import CATEGORIES, Config, ConfigError
@@ -372,15 +373,19 @@ def _train(
         ) from None
 
 
-def _train_worker(args: tuple[str, Config, Path, bool, int, Any]) -> tuple[str, int]:
-    """One variant's training in a spawned process; progress lines go to the queue."""
-    variant, config, run_dir, resume, threads, lines = args
+def _train_worker(
+    variant: str, config: Config, run_dir: Path, resume: bool, threads: int, lines: Queue
+) -> tuple[str, int]:
+    """One variant's training in a Ray worker process; progress lines go to the queue."""
     torch.set_num_threads(threads)
     return variant, _train(variant, config, run_dir, resume, lines.put)
 
 
-def train_variants(to_train: Sequence[Learned], jobs: int, log: Callable[[str], None]) -> None:
-    """Train (or continue) the runs, up to `jobs` at a time in spawned processes."""
+def train_variants(
+    to_train: Sequence[Learned], jobs: int, log: Callable[[str], None], address: str | None = None
+) -> None:
+    """Train (or continue) the runs, up to `jobs` at a time as Ray tasks (on a local Ray
+    instance, or on the cluster at `address`)."""
     resume = {item.variant: _check_existing(item) for item in to_train}
     for item in to_train:
         if resume[item.variant]:
@@ -395,22 +400,21 @@ def train_variants(to_train: Sequence[Learned], jobs: int, log: Callable[[str], 
         return
     workers = min(jobs, len(to_train))
     threads = max(1, available_cores() // workers)
-    context = multiprocessing.get_context("spawn")
-    with context.Manager() as manager, context.Pool(workers) as pool:
-        lines = manager.Queue()
+    with ray_session(address, workers):
+        lines = Queue()
+        task = ray.remote(num_cpus=1)(_train_worker)
         pending = [
-            pool.apply_async(
-                _train_worker,
-                ((item.variant, item.config, item.run_dir, resume[item.variant], threads, lines),),
+            task.remote(
+                item.variant, item.config, item.run_dir, resume[item.variant], threads, lines
             )
             for item in to_train
         ]
         while pending:
-            with contextlib.suppress(queue.Empty):
+            with contextlib.suppress(Empty):
                 log(lines.get(timeout=POLL_S))
-            for result in [p for p in pending if p.ready()]:
-                pending.remove(result)
-                variant, episodes = result.get()
+            done, pending = ray.wait(pending, num_returns=len(pending), timeout=0)
+            for ref in done:
+                variant, episodes = ray.get(ref)
                 log(f"  {variant}: done, {episodes} episodes")
         while not lines.empty():
             log(lines.get())
@@ -547,6 +551,7 @@ def run_compare(
     log: Callable[[str], None],
     categories: Sequence[str] | None = None,
     evaluate_variants: bool = True,
+    address: str | None = None,
 ) -> Table:
     """Train the learned variants, evaluate every variant, write the comparison files.
 
@@ -565,6 +570,8 @@ def run_compare(
         categories: evaluation categories (default gsctl.config.CATEGORIES).
         evaluate_variants: False compares training only: no evaluation, no table.csv,
             and the floors (which do not train) are left out.
+        address: the Ray cluster that trains and evaluates in parallel (None: a local
+            Ray instance, when `jobs` > 1).
 
     Returns:
         A rich table, variant x category: success rate / grasp success (without
@@ -601,7 +608,7 @@ def run_compare(
                 log(f"  note: that run differs from this compare in {', '.join(differ)}")
         else:
             learned.append(Learned(variant, variant_cfg, out / "runs" / variant, reused=False))
-    train_variants([item for item in learned if not item.reused], jobs, log)
+    train_variants([item for item in learned if not item.reused], jobs, log, address)
 
     curves = write_curves(out, learned)
     training = training_rows(curves, {item.variant: item.run_dir for item in learned})
@@ -648,7 +655,7 @@ def run_compare(
                 checkpoint=str(checkpoint),
             )
         log(f"evaluating {variant}: {len(episode_jobs)} episodes (seed {eval_seed})")
-        rows = evaluate(spec, episode_jobs, workers=jobs)
+        rows = evaluate(spec, episode_jobs, workers=jobs, address=address)
         summary = write_results(out / "eval" / variant, rows, chosen)
         summaries[variant] = summary
         trained = _episodes_done(item.run_dir) if item is not None else 0

@@ -17,15 +17,16 @@ from __future__ import annotations
 
 import copy
 import math
-import multiprocessing
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import ray
 import torch
 
+from gsctl.actors import ray_session
 from gsctl.agents.factory import build_learner_for
 from gsctl.agents.greedy import GreedyQPolicy
 from gsctl.agents.heuristic import HeuristicPolicy, RandomPolicy
@@ -419,9 +420,9 @@ def _run_jobs(
     return rows
 
 
-def _worker(args: tuple[PolicySpec, list[EpisodeJob]]) -> list[dict[str, Any]]:
+def _worker(spec: PolicySpec, jobs: list[EpisodeJob]) -> list[dict[str, Any]]:
+    """One share of the jobs in a Ray worker process, torch on one thread."""
     torch.set_num_threads(1)
-    spec, jobs = args
     return _run_jobs(spec, jobs)
 
 
@@ -431,30 +432,34 @@ def evaluate(
     workers: int = 1,
     hook: EpisodeHook | None = None,
     progress: Callable[[dict[str, Any]], None] | None = None,
+    address: str | None = None,
 ) -> list[dict[str, Any]]:
     """Run every job with the spec's policy and return the episode rows in job order.
 
-    With `workers` > 1 the jobs are dealt round-robin to that many processes (each
-    its own PyBullet client); every episode is seeded on its own, so the rows are
-    the same as with one worker. `hook` (pictures, videos) runs only in-process,
-    on the first job.
+    With `workers` > 1 the jobs are dealt round-robin to that many Ray tasks (each its
+    own process and PyBullet client) on a local Ray instance, or on the cluster at
+    `address`; every episode is seeded on its own, so the rows are the same as with one
+    worker. `hook` (pictures, videos) runs only in-process, on the first job.
+
+    Raises:
+        ClusterError: the cluster at `address` cannot be reached.
     """
     if workers <= 1 or len(jobs) <= 1:
         return _run_jobs(spec, jobs, hook, progress)
     workers = min(workers, len(jobs))
     shares = [list(jobs[i::workers]) for i in range(workers)]
-    context = multiprocessing.get_context("spawn")
-    with context.Pool(workers) as pool:
-        results = pool.map(_worker, [(spec, share) for share in shares])
-    by_job: dict[tuple[str, str, int], dict[str, Any]] = {}
-    for share, rows in zip(shares, results, strict=True):
-        for job, row in zip(share, rows, strict=True):
-            by_job[(job.category, job.scenario, job.episode)] = row
-    ordered = [by_job[(j.category, j.scenario, j.episode)] for j in jobs]
-    if progress is not None:
-        for row in ordered:
-            progress(row)
-    return ordered
+    with ray_session(address, workers):
+        task = ray.remote(num_cpus=1)(_worker)
+        pending = {task.remote(spec, share): share for share in shares}
+        by_job: dict[tuple[str, str, int], dict[str, Any]] = {}
+        while pending:
+            (ref,), _ = ray.wait(list(pending), num_returns=1)
+            share = pending.pop(ref)
+            for job, row in zip(share, ray.get(ref), strict=True):
+                by_job[(job.category, job.scenario, job.episode)] = row
+                if progress is not None:
+                    progress(row)
+    return [by_job[(j.category, j.scenario, j.episode)] for j in jobs]
 
 
 def run_evaluation(
@@ -466,6 +471,7 @@ def run_evaluation(
     workers: int = 1,
     hook: EpisodeHook | None = None,
     progress: Callable[[dict[str, Any]], None] | None = None,
+    address: str | None = None,
 ) -> list[dict[str, Any]]:
     """Evaluate, then write episodes.csv, summary.csv and run.json into `out`.
 
@@ -478,11 +484,12 @@ def run_evaluation(
         workers: parallel episode processes (`evaluate`).
         hook: watches the first episode (in-process only).
         progress: called with each finished episode's row.
+        address: the Ray cluster of the workers (None: a local instance).
 
     Returns:
         The summary rows.
     """
-    rows = evaluate(spec, jobs, workers, hook, progress)
+    rows = evaluate(spec, jobs, workers, hook, progress, address)
     summary = write_results(out, rows, categories)
     protocol = {k: v for k, v in asdict(spec.config.eval).items() if k not in ("episodes", "seed")}
     write_run_json(
