@@ -42,6 +42,7 @@ from gsctl.config import (
     checked_backbone,
     preset,
     training_config,
+    with_feed,
 )
 from gsctl.errors import GsctlError
 from gsctl.evaluation import PolicySpec, plan_evaluation, policy_rules, policy_spec, run_evaluation
@@ -105,6 +106,13 @@ LearnOption = Annotated[
 ]
 DeviceOption = Annotated[str, typer.Option(help="auto, cpu or cuda.")]
 GuiOption = Annotated[bool, typer.Option("--gui", help="Open PyBullet's window.")]
+FeedOption = Annotated[
+    str | None,
+    typer.Option(
+        help="How objects enter: drop (over the workspace) or belt (carried in on the belt "
+        "until the IR beam breaks, the paper's way); default: the preset's or checkpoint's."
+    ),
+]
 AddressOption = Annotated[
     str | None,
     typer.Option(
@@ -249,6 +257,7 @@ def train(
         int, typer.Option(min=1, help="Learner updates per collected transition.")
     ] = 1,
     address: AddressOption = None,
+    feed: FeedOption = None,
 ) -> None:
     """Train G&S (or the supervised baseline) in the simulated work cell."""
     if threads is not None:
@@ -281,6 +290,7 @@ def train(
             gui=gui,
             actors=actors or 0,
             updates_per_step=updates_per_step,
+            feed=feed,
         )
         folder = run_dir or default_run_dir(config)
         # With actors, Ray is reached before anything is written to the run folder.
@@ -433,6 +443,7 @@ def eval_command(
     device: DeviceOption = "auto",
     gui: GuiOption = False,
     address: AddressOption = None,
+    feed: FeedOption = None,
 ) -> None:
     """Evaluate a policy greedily on clutter densities and scenario files."""
     with user_errors():
@@ -443,7 +454,9 @@ def eval_command(
         jobs, categories = plan_evaluation(
             densities or ([] if files else ["max"]), files, episodes, seed
         )
-        spec = policy_spec(policy.value, checkpoint, preset_name.value, device, rules, learn, gui)
+        spec = policy_spec(
+            policy.value, checkpoint, preset_name.value, device, rules, learn, gui, feed
+        )
         folder = out or Path("results") / f"eval-{policy.value}-{_stamp()}"
         recorder = EpisodeRecorder(record, heatmaps) if record or heatmaps else None
         _evaluate_and_print(spec, jobs, categories, folder, workers, "eval", recorder, address)
@@ -465,11 +478,14 @@ def test_clutter(
     rules: RulesOption = None,
     device: DeviceOption = "auto",
     address: AddressOption = None,
+    feed: FeedOption = None,
 ) -> None:
     """The paper's Table 1: min, medium, max clutter and the complicated scenarios."""
     with user_errors():
         jobs, categories = plan_evaluation(list(CATEGORIES), [], episodes, seed)
-        spec = policy_spec(policy.value, checkpoint, preset_name.value, device, rules, learn)
+        spec = policy_spec(
+            policy.value, checkpoint, preset_name.value, device, rules, learn, feed=feed
+        )
         folder = out or Path("results") / f"test-clutter-{policy.value}-{_stamp()}"
         _evaluate_and_print(
             spec, jobs, categories, folder, workers, "test-clutter", address=address
@@ -515,10 +531,11 @@ def compare(
     ] = False,
     rules: RulesOption = None,
     address: AddressOption = None,
+    feed: FeedOption = None,
 ) -> None:
     """Train and evaluate variants side by side (G&S, baseline, ResNet, ablations)."""
     with user_errors():
-        config = preset(preset_name.value)
+        config = with_feed(preset(preset_name.value), feed)
         if rules is not None:
             config = config.with_overrides(eval={"rules": rules})
         folder = out or Path("results") / f"compare-{_stamp()}"

@@ -622,6 +622,7 @@ def run_compare(
         "episodes": episodes if episodes is not None else config.train.episodes,
         "eval_episodes": eval_episodes if evaluate_variants else 0,
         "rules": rules if evaluate_variants else None,
+        "feed": config.sim.feed,
         "categories": chosen if evaluate_variants else [],
         "pretrained": pretrained,
         "runs": {item.variant: str(item.run_dir) for item in learned},

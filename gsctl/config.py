@@ -52,6 +52,10 @@ METHODS: tuple[str, ...] = ("gs", "baseline")
 POLICIES: tuple[str, ...] = ("learned", "heuristic", "random")
 """Policies an evaluation can run."""
 
+FEEDS: tuple[str, ...] = ("drop", "belt")
+"""How a clutter enters the cell (`sim.feed`): dropped over the workspace, or carried in on
+the moving belt until the IR beam at the workspace's edge is broken (the paper's way)."""
+
 EXPORT_FORMATS: tuple[str, ...] = ("torchscript", "onnx")
 """Formats `gsctl export` writes."""
 
@@ -490,8 +494,9 @@ def _build(cls: type, data: Any, where: str) -> Any:
 
 
 def paper() -> Config:
-    """The paper's configuration (sections 3.1-3.2); meant for a GPU."""
-    return Config(preset="paper")
+    """The paper's configuration (sections 3.1-3.2), objects fed in on the belt; meant for
+    a GPU."""
+    return Config(preset="paper", sim=SimConfig(feed="belt"))
 
 
 def lite() -> Config:
@@ -521,6 +526,9 @@ def lite() -> Config:
           scenes (seed 0): lr 1e-2 placed fewer objects per action in 17 of 22 paired
           episodes (training success 0.152 against 0.268), and lr 3e-4 did no better
           over 112 paired episodes (0.347 against 0.363, difference 0.016 +- 0.017 s.e.);
+        - objects dropped over the workspace (`sim.feed = "drop"`) instead of carried in on
+          the belt: a reset skips the ride along the belt (`--feed belt` trains and
+          evaluates the paper's way);
         - a replay memory of 2000 transitions (about 60 KB each at 112 px), so that the
           memory saved beside every episode's checkpoint stays near 120 MB.
     """
@@ -529,6 +537,7 @@ def lite() -> Config:
         base,
         preset="lite",
         workspace=replace(base.workspace, pixels=112),
+        sim=replace(base.sim, feed="drop"),
         model=replace(
             base.model, backbone="res_lite", rotations=8, width=16, memory_efficient=False
         ),
@@ -585,6 +594,16 @@ def rotation_yaw_rad(index: int, rotations: int) -> float:
     return math.radians(rotation_yaw_deg(index, rotations))
 
 
+def with_feed(config: Config, feed: str | None) -> Config:
+    """`config` with `sim.feed` set to `feed` (None keeps it); an unknown feed raises
+    ConfigError naming --feed."""
+    if feed is None:
+        return config
+    if feed not in FEEDS:
+        raise ConfigError(f"--feed: unknown feed {feed!r}; expected {' or '.join(FEEDS)}")
+    return config.with_overrides(sim={"feed": feed})
+
+
 def checked_backbone(name: str) -> str:
     """`name` if it is a known trunk, else ConfigError naming --backbone."""
     if name not in BACKBONES:
@@ -614,6 +633,7 @@ def training_config(
     gui: bool = False,
     actors: int = 0,
     updates_per_step: int = 1,
+    feed: str | None = None,
 ) -> Config:
     """The configuration `gsctl train` runs: the preset with the command's options.
 
@@ -672,5 +692,5 @@ def training_config(
         model["backbone"] = checked_backbone(backbone)
     if not depth:
         model["depth"] = False
-    config = config.with_overrides(train=train, model=model)
+    config = with_feed(config.with_overrides(train=train, model=model), feed)
     return config.with_overrides(sim={"gui": True}) if gui else config

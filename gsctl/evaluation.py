@@ -42,6 +42,7 @@ from gsctl.config import (
     POLICIES,
     Config,
     preset,
+    with_feed,
 )
 from gsctl.errors import GsctlError
 from gsctl.model.qnet import QNetwork
@@ -247,6 +248,7 @@ def policy_spec(
     rules: str | None = None,
     learn: bool = False,
     gui: bool = False,
+    feed: str | None = None,
 ) -> PolicySpec:
     """The PolicySpec an evaluation command asks for.
 
@@ -260,6 +262,8 @@ def policy_spec(
             (learned) or the preset's (heuristic, random).
         learn: test-time learning.
         gui: open PyBullet's window.
+        feed: how the scenes' objects enter ("drop" or "belt"); None keeps the
+            checkpoint's (learned) or the preset's.
 
     Raises:
         CheckpointError: the checkpoint is missing or unusable.
@@ -285,7 +289,7 @@ def policy_spec(
     overrides: dict[str, Any] = {"learn": learn}
     if rules is not None:
         overrides["rules"] = parse_rules(rules).spec
-    config = config.with_overrides(eval=overrides)
+    config = with_feed(config.with_overrides(eval=overrides), feed)
     if gui:
         config = config.with_overrides(sim={"gui": True})
     return PolicySpec(kind=policy, config=config, checkpoint=path, device=device, learn=learn)
@@ -498,6 +502,7 @@ def run_evaluation(
         policy=spec.kind,
         checkpoint=spec.checkpoint,
         rules=policy_rules(spec),
+        feed=spec.config.sim.feed,
         episodes=len(jobs),
         first_seed=jobs[0].seed if jobs else None,
         protocol=protocol,

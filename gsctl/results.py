@@ -164,6 +164,7 @@ def write_run_json(
     policy: str,
     checkpoint: str,
     rules: str,
+    feed: str,
     episodes: int,
     first_seed: int | None,
     protocol: Mapping[str, Any],
@@ -176,6 +177,7 @@ def write_run_json(
         policy: 'learned', 'heuristic' or 'random'.
         checkpoint: the checkpoint evaluated ('' for the floors).
         rules: the canonical spec of the evaluation rules that acted.
+        feed: how the scenes' objects entered the cell ("drop" or "belt").
         episodes: episodes run.
         first_seed: the seed of the first episode (None without episodes).
         protocol: the evaluation config section, less its episodes and seed.
@@ -188,6 +190,7 @@ def write_run_json(
         "policy": policy,
         "checkpoint": checkpoint,
         "rules": rules,
+        "feed": feed,
         "episodes": episodes,
         "seed_of_first_episode": first_seed,
         "eval": dict(protocol),

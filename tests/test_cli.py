@@ -166,3 +166,39 @@ def test_rules_lists_every_rule_and_the_named_sets():
     assert result.exit_code == 0
     for name in [rule.name for rule in REGISTRY] + ["paper", "gsctl"]:
         assert name in result.output
+
+
+@pytest.mark.parametrize("command", ["train --preset smoke", "eval", "test-clutter", "compare gs"])
+def test_an_unknown_feed_is_one_line(command, tmp_path):
+    result = runner.invoke(app, [*command.split(), "--feed", "conveyor"])
+    _one_line_error(result, "--feed", "'conveyor'", "drop or belt")
+
+
+@pytest.mark.slow
+def test_the_belt_feed_reaches_training_and_evaluation(tmp_path):
+    run = tmp_path / "run"
+    args = [
+        "train",
+        "--preset",
+        "smoke",
+        "--episodes",
+        "1",
+        "--feed",
+        "belt",
+        "--run-dir",
+        str(run),
+    ]
+    assert runner.invoke(app, args).exit_code == 0
+    assert json.loads((run / "config.json").read_text())["sim"]["feed"] == "belt"
+    out = tmp_path / "eval"
+    args = ["eval", "--policy", "heuristic", "--preset", "smoke", "--density", "min",
+            "--episodes", "1", "--feed", "belt", "--out", str(out)]  # fmt: skip
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert json.loads((out / "run.json").read_text())["feed"] == "belt"
+
+
+def test_the_paper_preset_feeds_on_the_belt_and_lite_drops():
+    from gsctl.config import preset
+
+    assert preset("paper").sim.feed == "belt" and preset("lite").sim.feed == "drop"
