@@ -44,7 +44,7 @@ from gsctl.actions import Outcome, succeeded
 from gsctl.agents.factory import build_learner_for
 from gsctl.agents.policy import EpsilonGreedyPolicy, Policy
 from gsctl.agents.replay import Transition
-from gsctl.config import Config
+from gsctl.config import Config, RewardConfig
 from gsctl.errors import GsctlError
 from gsctl.model.qnet import QNetwork
 from gsctl.rollout import EpisodeHook, Step, run_episode
@@ -141,6 +141,21 @@ class PlayedStep:
     outcome: Outcome
     """What the primitive did."""
 
+    @staticmethod
+    def of(step: Step, rewards: RewardConfig) -> PlayedStep:
+        """The played step of an episode loop's step (`success` as `rewards` judges it)."""
+        transition = Transition(
+            color=step.obs["color"],
+            height=step.obs["height"],
+            action=step.decision.action,
+            reward=step.reward,
+            next_color=step.next_obs["color"],
+            next_height=step.next_obs["height"],
+            done=step.terminated,
+            success=succeeded(step.outcome, rewards),
+        )
+        return PlayedStep(transition, step.decision.q_value, step.decision.explored, step.outcome)
+
 
 @dataclass(frozen=True)
 class PlayedEpisode:
@@ -168,19 +183,7 @@ class _Collector(EpisodeHook):
         self.steps: list[PlayedStep] = []
 
     def on_step(self, env: GraspSlideEnv, policy: Policy, step: Step) -> None:
-        transition = Transition(
-            color=step.obs["color"],
-            height=step.obs["height"],
-            action=step.decision.action,
-            reward=step.reward,
-            next_color=step.next_obs["color"],
-            next_height=step.next_obs["height"],
-            done=step.terminated,
-            success=succeeded(step.outcome, self.config.rewards),
-        )
-        self.steps.append(
-            PlayedStep(transition, step.decision.q_value, step.decision.explored, step.outcome)
-        )
+        self.steps.append(PlayedStep.of(step, self.config.rewards))
 
 
 class EpisodeActor:

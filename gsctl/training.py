@@ -30,7 +30,6 @@ import numpy as np
 import ray
 import torch
 
-from gsctl.actions import succeeded
 from gsctl.actors import (
     ActorPool,
     PlayedEpisode,
@@ -41,7 +40,6 @@ from gsctl.actors import (
 )
 from gsctl.agents.factory import build_learner
 from gsctl.agents.policy import EpsilonGreedyPolicy, Policy
-from gsctl.agents.replay import Transition
 from gsctl.checkpoints import (
     CheckpointError,
     checkpoint_config,
@@ -342,19 +340,8 @@ class Trainer(EpisodeHook):
 
     def on_step(self, env: GraspSlideEnv, policy: Policy, step: Step) -> None:
         """The learner's update on the step's transition, and its steps.csv row."""
-        transition = Transition(
-            color=step.obs["color"],
-            height=step.obs["height"],
-            action=step.decision.action,
-            reward=step.reward,
-            next_color=step.next_obs["color"],
-            next_height=step.next_obs["height"],
-            done=step.terminated,
-            success=succeeded(step.outcome, self.config.rewards),
-        )
         version = int(self.learner.iteration)
-        played = PlayedStep(transition, step.decision.q_value, step.decision.explored, step.outcome)
-        self._train_on(played, step.index, actor="", version=version)
+        self._train_on(PlayedStep.of(step, self.config.rewards), step.index, "", version)
 
     def _train_on(self, step: PlayedStep, index: int, actor: int | str, version: int) -> None:
         """`updates_per_step` learner updates for one transition, and its steps.csv row."""
