@@ -43,6 +43,10 @@ class CollisionChecker:
     palm, the base on its pedestal) are treated as adjacent: build the checker with the robot
     in a collision-free configuration (its home pose).
 
+    The obstacles must stay where they are while the checker is in use: it moves the robot
+    only, and it keeps the obstacles' bounding boxes from its first check on (build a new
+    checker once physics has been stepped).
+
     Args:
         client: PyBullet physics client id.
         body: the robot's body id.
@@ -85,6 +89,7 @@ class CollisionChecker:
             for obstacle in self.obstacles
         }
         self._boxes_usable = self._can_bound()
+        self._obstacle_boxes: dict[int, Box] = {}
 
     def _can_bound(self) -> bool:
         """Whether every checked link and obstacle link has a bounding box PyBullet reports.
@@ -119,7 +124,14 @@ class CollisionChecker:
         return boxes
 
     def _obstacle_box(self, obstacle: int) -> Box:
-        """World AABB of all of an obstacle's links together (unpadded)."""
+        """World AABB of all of an obstacle's links together (unpadded), kept after the first
+        query: the obstacles do not move while a checker is in use."""
+        box = self._obstacle_boxes.get(obstacle)
+        if box is None:
+            box = self._obstacle_boxes[obstacle] = self._measure_obstacle_box(obstacle)
+        return box
+
+    def _measure_obstacle_box(self, obstacle: int) -> Box:
         lows, highs = zip(
             *(
                 p.getAABB(obstacle, link, physicsClientId=self.client)
