@@ -236,3 +236,36 @@ def test_tiny_orthographic_matrix_is_orthographic():
     near = m[2, 3] / (m[2, 2] - 1.0)
     far = m[2, 3] / (m[2, 2] + 1.0)
     assert near == pytest.approx(0.01) and far == pytest.approx(0.5)
+
+
+@pytest.mark.slow
+def test_rays_over_ground_only_are_skipped_without_changing_heights(sim):
+    """A sensor told the belt is ground casts fewer rays and reads the same heightmap."""
+    ws = WorkspaceConfig(pixels=112)
+    with Cell(sim, ws) as cell:
+        specs = [
+            ObjectSpec("cube", (0.0731, -0.0517, 0.0), color=RED),
+            ObjectSpec("cylinder", (-0.08, 0.06, 0.0), yaw=0.4),
+        ]
+        cell.load(specs)
+        all_rays = HeightmapSensor(cell.client, ws, sim)
+        ground = HeightmapSensor(cell.client, ws, sim, ground=(cell.belt,))
+        assert 0 < len(ground._rays_to_cast()) < ws.pixels**2 / 2
+        np.testing.assert_array_equal(ground.ray_heights(), all_rays.ray_heights())
+        for a, b in zip(ground.capture(), all_rays.capture(), strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.slow
+def test_may_see_covers_the_workspace_and_the_perspective_eye_only(sim):
+    ws = WorkspaceConfig(pixels=32)
+    with bare_world(ws, sim) as client:
+        sensor = HeightmapSensor(client, ws, sim)
+    ox, oy, _ = ws.origin_world
+    assert sensor.may_see((ox - 0.01, oy - 0.01, 0.3), (ox + 0.01, oy + 0.01, 0.35))
+    # Between the workspace and the perspective camera's eye (beyond +x).
+    eye_x = ox + sim.perspective_eye[0]
+    assert sensor.may_see((eye_x - 0.05, oy, 0.5), (eye_x - 0.04, oy + 0.01, 0.6))
+    # The basket, beside the robot and away from the belt.
+    bx, by = sim.basket_center
+    assert not sensor.may_see((bx - 0.05, by - 0.05, 0.15), (bx + 0.05, by + 0.05, 0.25))

@@ -326,3 +326,30 @@ def test_belt_feed_stops_when_the_beam_breaks():
         assert cell.in_workspace(cube)
     finally:
         cell.close()
+
+
+def test_removing_an_unseen_object_keeps_the_observation():
+    """A placed object leaves the basket without a new capture; the kept heightmaps are
+    those a capture without it gives. Removing a visible object forces a new capture."""
+    cfg = lite()
+    with Cell(cfg.sim, cfg.workspace) as cell:
+        seen, unseen = cell.load(
+            [ObjectSpec("cube", (0.05, 0.0, 0.0)), ObjectSpec("cube", (-0.1, 0.1, 0.0))]
+        )
+        bx, by = cfg.sim.basket_center
+        p.resetBasePositionAndOrientation(
+            unseen,
+            (bx, by, cfg.sim.basket_floor_z + 0.03),
+            (0, 0, 0, 1),
+            physicsClientId=cell.client,
+        )
+        cell.settle()
+        assert cell.in_basket(unseen)
+        kept = cell.observe()
+        cell.remove(unseen)
+        assert cell.observe() is kept
+        for a, b in zip(cell.sensor.capture(), kept, strict=True):
+            np.testing.assert_array_equal(a, b)
+        cell.remove(seen)
+        _, height = cell.observe()
+        assert not np.any(height > 0.0)

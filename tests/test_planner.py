@@ -74,6 +74,20 @@ def test_self_collision_detected(world):
 
 
 @pytest.mark.slow
+def test_box_pre_test_gives_the_exact_answer(world):
+    """The bounding-box pre-test only skips queries: every answer equals querying every pair."""
+    client, arm, wall, checker, lower, upper = world
+    rng = np.random.default_rng(0)
+    exact = CollisionChecker(client, arm, checker.joints, [wall], MARGIN)
+    exact._boxes_usable = False
+    answers = []
+    for q in [START, GOAL, *rng.uniform(lower, upper, size=(200, lower.size))]:
+        answers.append(checker.is_valid(q))
+        assert exact.is_valid(q) == answers[-1]
+    assert any(answers) and not all(answers)
+
+
+@pytest.mark.slow
 def test_straight_line_refuses_the_wall(world):
     _, _, _, checker, _, _ = world
     planner = StraightLinePlanner(checker.is_valid, RESOLUTION)
