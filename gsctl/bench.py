@@ -702,6 +702,17 @@ BENCH_PARTS: tuple[str, ...] = ("decision", "train", "sim", "memory", "throughpu
 """Groups of measurements `gsctl bench --only` can select."""
 DEFAULT_PARTS: tuple[str, ...] = ("decision", "train", "sim", "memory")
 """What `gsctl bench` measures without --only (throughput trains for minutes: ask for it)."""
+THROUGHPUT_KEYS: tuple[str, ...] = (
+    "iterations_per_hour_sequential",
+    "iterations_per_hour_actors",
+    "updates_per_hour_actors",
+    "throughput_ratio",
+    "throughput_seconds",
+    "throughput_actors",
+    "throughput_episodes_sequential",
+    "throughput_episodes_actors",
+)
+"""The figures and settings of the "throughput" part (absent unless it is asked for)."""
 THROUGHPUT_SECONDS = 300.0
 """Wall seconds of each of the two training runs of the throughput measurement."""
 

@@ -19,6 +19,7 @@ from gsctl.agents.heuristic import FINGERTIP_RADIUS_M, OCCUPIED_M
 from gsctl.bench import (
     SERIES,
     SETTINGS,
+    THROUGHPUT_KEYS,
     BenchError,
     PeakMemory,
     bench_table,
@@ -44,18 +45,22 @@ def table_text(results: dict) -> str:
 
 
 def check_results(results: dict) -> None:
-    """Every key of the contract and of SERIES / SETTINGS is present and a positive number."""
+    """Every key of the contract and of SERIES / SETTINGS is present and a positive number
+    (those of the throughput part, which trains for minutes, only when it ran:
+    tests/test_actors.py checks them)."""
     for key in STRINGS:
         assert isinstance(results[key], str) and results[key]
     for key in CONTRACT_KEYS:
         assert key in results
     assert any(key.endswith("_ratio") for key in results)
     for name, _ in SERIES:
+        if name in THROUGHPUT_KEYS and name not in results:
+            continue
         for key in (name, f"{name}_min", f"{name}_max"):
             assert key in results, key
         assert results[f"{name}_min"] <= results[name] <= results[f"{name}_max"]
     for key in SETTINGS:
-        assert key in results, key
+        assert key in results or key in THROUGHPUT_KEYS, key
     for key, value in results.items():
         if key in STRINGS:
             continue
@@ -81,7 +86,8 @@ def test_run_bench_smoke_writes_every_key(tmp_path: Path, monkeypatch: pytest.Mo
     assert lines and any("decision" in line for line in lines)
     text = table_text(written)
     for name, _ in SERIES:
-        assert name in text
+        assert (name in text) == (name in written), name
+    assert not any(key in written for key in THROUGHPUT_KEYS)  # only with --only throughput
 
 
 def test_json_and_table_of_synthetic_results(tmp_path: Path) -> None:
