@@ -236,8 +236,9 @@ class _Assignment:
 class ActorPool:
     """N remote `EpisodeActor`s and the episodes they are playing.
 
-    Episodes are started with `start`, in any order; `next_finished` returns one that
-    has finished (restarting an actor that died and playing its episode again).
+    Episodes are started with `start`, in any order; `next_finished` waits for one that
+    has finished and `poll` collects those that have (both restart an actor that died
+    and play its episode again).
 
     Args:
         config: the run's configuration.
@@ -250,6 +251,7 @@ class ActorPool:
         self.actors = [self._start(i) for i in range(actors)]
         self.idle = list(range(actors))
         self.running: dict[ray.ObjectRef, _Assignment] = {}
+        self._ready: list[PlayedEpisode] = []
         self.restarts = 0
 
     def _start(self, actor: int) -> Any:
@@ -265,12 +267,33 @@ class ActorPool:
     def next_finished(self) -> PlayedEpisode:
         """Wait for one running episode to finish and return it (its actor is idle again)."""
         while True:
-            (ref,), _ = ray.wait(list(self.running), num_returns=1)
+            played = self.poll(timeout=None)
+            if played:
+                self._ready.extend(played[1:])
+                return played[0]
+
+    def poll(self, timeout: float | None = 0.0) -> list[PlayedEpisode]:
+        """The running episodes that have finished, waiting at most `timeout` seconds for
+        one (None: until one has); their actors are idle again.
+
+        An actor that died (killed, out of memory) is started again and plays its episode
+        again, so its episode is not among them.
+        """
+        if self._ready:
+            ready, self._ready = self._ready, []
+            return ready
+        if not self.running:
+            return []
+        refs = list(self.running)
+        if timeout is None or timeout > 0:
+            ray.wait(refs, num_returns=1, timeout=timeout)  # until one has finished
+        done, _ = ray.wait(refs, num_returns=len(refs), timeout=0)
+        finished = []
+        for ref in done:
             assignment = self.running.pop(ref)
             try:
-                played = ray.get(ref)
+                finished.append(ray.get(ref))
             except RayActorError:
-                # The actor died (killed, out of memory): a new one plays the episode again.
                 self.restarts += 1
                 self.actors[assignment.actor] = self._start(assignment.actor)
                 ref = self.actors[assignment.actor].play.remote(
@@ -279,7 +302,7 @@ class ActorPool:
                 self.running[ref] = assignment
                 continue
             self.idle.append(assignment.actor)
-            return played
+        return finished
 
     def close(self) -> None:
         """Stop every actor."""

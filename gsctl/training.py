@@ -446,39 +446,53 @@ class Trainer(EpisodeHook):
         actors = checked_actors(cfg.train.actors, address)
         with ray_session(address, usable_cpus()):
             pool = ActorPool(cfg, actors)
+            published = self._publish()
+            handed_out = self.episode
+            finished: dict[int, PlayedEpisode] = {}
+
+            def keep_actors_busy() -> None:
+                # Collect what has finished and give every idle actor the next episode, so
+                # no actor waits while the learner trains.
+                nonlocal handed_out
+                for played in pool.poll():
+                    finished[played.episode] = played
+                while pool.idle and handed_out < total:
+                    seed = episode_seed(cfg.train.seed, TRAIN_CATEGORY, handed_out)
+                    options = training_reset_options(cfg, seed)
+                    pool.start(handed_out, seed, options, epsilon_for(cfg, handed_out), *published)
+                    handed_out += 1
+
             try:
-                weights, version = self._publish()
-                handed_out = self.episode
-                finished: dict[int, PlayedEpisode] = {}
                 clock = time.perf_counter()
                 stopped = False
                 while self.episode < total and not stopped:
-                    while pool.idle and handed_out < total:
-                        seed = episode_seed(cfg.train.seed, TRAIN_CATEGORY, handed_out)
-                        options = training_reset_options(cfg, seed)
-                        epsilon = epsilon_for(cfg, handed_out)
-                        pool.start(handed_out, seed, options, epsilon, weights, version)
-                        handed_out += 1
-                    played = pool.next_finished()
-                    finished[played.episode] = played
-                    while self.episode in finished:
-                        row = self._learn_from(finished.pop(self.episode))
-                        now = time.perf_counter()
-                        self.wall_s += now - clock
-                        clock = now
-                        self._finish_episode(row, on_episode)
-                        if self.learner.iteration - version >= cfg.train.publish_every:
-                            weights, version = self._publish()
-                        stopped = stopped or (stop is not None and stop())
+                    keep_actors_busy()
+                    if self.episode not in finished:
+                        played = pool.next_finished()
+                        finished[played.episode] = played
+                        continue
+                    row = self._learn_from(finished.pop(self.episode), keep_actors_busy)
+                    now = time.perf_counter()
+                    self.wall_s += now - clock
+                    clock = now
+                    self._finish_episode(row, on_episode)
+                    if self.learner.iteration - published[1] >= cfg.train.publish_every:
+                        published = self._publish()
+                    stopped = stop is not None and stop()
             finally:
                 pool.close()
 
-    def _learn_from(self, played: PlayedEpisode) -> dict[str, Any]:
-        """Train on every transition of an actor's episode; its episodes.csv row."""
+    def _learn_from(
+        self, played: PlayedEpisode, between: Callable[[], None] | None = None
+    ) -> dict[str, Any]:
+        """Train on every transition of an actor's episode (calling `between` after each);
+        its episodes.csv row."""
         self.epsilon = epsilon_for(self.config, played.episode)
         self.losses = []
         for index, step in enumerate(played.steps):
             self._train_on(step, index, played.actor, played.weights_version)
+            if between is not None:
+                between()
         metrics = episode_metrics(played.objects, [step.outcome for step in played.steps])
         return {
             "episode": played.episode,
