@@ -28,7 +28,9 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import socket
+import threading
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -108,6 +110,9 @@ def ray_session(address: str | None, cpus: int) -> Iterator[None]:
         return
     if address not in (None, "auto"):
         _probe(address)
+    # Ray puts a crash handler of its own on SIGTERM; the command's handler (a `kill` stops
+    # training as Ctrl-C does) goes back in place once Ray has started.
+    on_term = signal.getsignal(signal.SIGTERM)
     try:
         if address is None:
             ray.init(
@@ -122,6 +127,8 @@ def ray_session(address: str | None, cpus: int) -> Iterator[None]:
     except (ConnectionError, RuntimeError, ValueError) as exc:
         where = address or "this machine"
         raise ClusterError(f"cannot reach the Ray cluster at {where} ({exc})") from None
+    if callable(on_term) and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, on_term)
     try:
         yield
     finally:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager, nullcontext
@@ -260,6 +261,9 @@ def train(
     feed: FeedOption = None,
 ) -> None:
     """Train G&S (or the supervised baseline) in the simulated work cell."""
+    # `kill PID` stops a run as Ctrl-C does: saved up to its last finished episode, and
+    # the Ray instance it started shut down.
+    signal.signal(signal.SIGTERM, _interrupt)
     if threads is not None:
         torch.set_num_threads(threads)
     with user_errors():
@@ -313,6 +317,10 @@ def train(
                 )
                 raise typer.Exit(130) from None
         console.print(f"done: {trainer.episode} episodes in {trainer.run_dir}")
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
 
 
 def _train_with_progress(trainer: Trainer, quiet: bool, address: str | None) -> None:

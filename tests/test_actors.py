@@ -144,3 +144,21 @@ def test_the_throughput_benchmark_trains_both_ways_and_reports_their_ratio():
         results["throughput_episodes_sequential"] >= 1
         and results["throughput_episodes_actors"] >= 1
     )
+
+
+@pytest.mark.slow
+def test_kill_stops_an_actors_run_as_ctrl_c_does(tmp_path):
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "gsctl", "train", "--preset", "smoke", "--episodes", "50",
+           "--actors", "2", "--run-dir", str(run), "--quiet"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    while not (run / "episodes.csv").is_file() or len(read_csv(run / "episodes.csv")) < 1:
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "interrupted:" in err and "--resume" in err
+    saved = load_checkpoint(run / "checkpoints" / "latest.pt")["progress"]["episode"]
+    check_logs(run, saved)
