@@ -360,9 +360,9 @@ class RuleSet:
             config: the configuration whose grid the policy's maps are on.
             candidates: only the rules that apply to candidate-list policies.
         """
+        items = self.only_candidates().items if candidates else self.items
         context = RuleContext.of(config)
-        rules = [_BY_NAME[name](value, context) for name, value in self.items]
-        return [rule for rule in rules if rule.candidates] if candidates else rules
+        return [_BY_NAME[name](value, context) for name, value in items]
 
     def only_candidates(self) -> RuleSet:
         """The rules of this set that apply to candidate-list policies."""

@@ -132,20 +132,12 @@ class CollisionChecker:
         return box
 
     def _measure_obstacle_box(self, obstacle: int) -> Box:
-        lows, highs = zip(
-            *(
+        return _union(
+            (*low, *high)
+            for low, high in (
                 p.getAABB(obstacle, link, physicsClientId=self.client)
                 for link in self._obstacle_links[obstacle]
-            ),
-            strict=True,
-        )
-        return (
-            min(b[0] for b in lows),
-            min(b[1] for b in lows),
-            min(b[2] for b in lows),
-            max(b[0] for b in highs),
-            max(b[1] for b in highs),
-            max(b[2] for b in highs),
+            )
         )
 
     def separated_pairs(self) -> list[tuple[int, int]]:
