@@ -34,7 +34,7 @@ import threading
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -147,6 +147,9 @@ class PlayedStep:
     """The epsilon branch chose the action kind."""
     outcome: Outcome
     """What the primitive did."""
+    future: float | None = None
+    """max_a Q(s', a) as the actor's next decision saw s' (`train.actor_bootstrap`); None:
+    the learner evaluates s' itself (the sequential loop, the last action of an episode)."""
 
     @staticmethod
     def of(step: Step, rewards: RewardConfig) -> PlayedStep:
@@ -183,13 +186,21 @@ class PlayedEpisode:
 
 
 class _Collector(EpisodeHook):
-    """Keeps every step of an episode as the learner needs it."""
+    """Keeps every step of an episode as the learner needs it.
+
+    With `train.actor_bootstrap`, each step carries the best value of the decision that
+    followed it, made on its own next state: the learner's target needs no pass over s'.
+    """
 
     def __init__(self, config: Config) -> None:
         self.config = config
         self.steps: list[PlayedStep] = []
 
     def on_step(self, env: GraspSlideEnv, policy: Policy, step: Step) -> None:
+        if self.config.train.actor_bootstrap and self.steps:
+            last = self.steps[-1].transition
+            if last.next_color is step.obs["color"] and last.next_height is step.obs["height"]:
+                self.steps[-1] = replace(self.steps[-1], future=step.decision.best_value)
         self.steps.append(PlayedStep.of(step, self.config.rewards))
 
 

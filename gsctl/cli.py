@@ -257,6 +257,14 @@ def train(
     updates_per_step: Annotated[
         int, typer.Option(min=1, help="Learner updates per collected transition.")
     ] = 1,
+    no_actor_bootstrap: Annotated[
+        bool,
+        typer.Option(
+            "--no-actor-bootstrap",
+            help="With actors, evaluate every target's next state on the learner's current "
+            "weights (as the paper) instead of taking max Q(s') from the actor's decision.",
+        ),
+    ] = False,
     address: AddressOption = None,
     feed: FeedOption = None,
 ) -> None:
@@ -294,6 +302,7 @@ def train(
             gui=gui,
             actors=actors or 0,
             updates_per_step=updates_per_step,
+            actor_bootstrap=not no_actor_bootstrap,
             feed=feed,
         )
         folder = run_dir or default_run_dir(config)

@@ -334,6 +334,10 @@ class TrainConfig:
     """Iterations between target-network syncs when double_q is on."""
     reuse_target_maps: bool = True
     """Act on the Q maps made for the last update's target (one step old, as VPG): a pass fewer."""
+    actor_bootstrap: bool = True
+    """With actors: a new transition's max Q(s') is the one its actor computed to decide on
+    s' (weights an episode or two old) rather than a learner pass over s'; a pass fewer.
+    Replayed targets are always recomputed; False bootstraps on the learner's weights."""
     slide_rewards: bool = True
     """Slides that change the scene earn RewardConfig.slide_changed; False is the ablation."""
     pretrained: str = ""
@@ -633,6 +637,7 @@ def training_config(
     gui: bool = False,
     actors: int = 0,
     updates_per_step: int = 1,
+    actor_bootstrap: bool = True,
     feed: str | None = None,
 ) -> Config:
     """The configuration `gsctl train` runs: the preset with the command's options.
@@ -656,6 +661,7 @@ def training_config(
         "device": device,
         "actors": actors,
         "updates_per_step": updates_per_step,
+        "actor_bootstrap": actor_bootstrap,
     }
     model: dict[str, Any] = {}
     if episodes is not None:

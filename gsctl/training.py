@@ -18,9 +18,12 @@ and RNG streams continue as if the run had never stopped.
 from __future__ import annotations
 
 import json
+import signal
+import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -346,7 +349,7 @@ class Trainer(EpisodeHook):
     def _train_on(self, step: PlayedStep, index: int, actor: int | str, version: int) -> None:
         """`updates_per_step` learner updates for one transition, and its steps.csv row."""
         progress = self.episode / max(1, self.config.train.episodes)
-        loss = float(self.learner.update(step.transition, progress))
+        loss = float(self.learner.update(step.transition, progress, step.future))
         for _ in range(self.config.train.updates_per_step - 1):
             self.learner.update(None, progress)
         self.losses.append(loss)
@@ -378,12 +381,13 @@ class Trainer(EpisodeHook):
         self, row: dict[str, Any], on_episode: Callable[[EpisodeReport], None] | None
     ) -> None:
         """Log a finished episode, count it and save the checkpoint."""
-        self.episodes_log.write(row)
-        self.history.append(
-            {"success_rate": row["success_rate"], "grasp_success": row["grasp_success"]}
-        )
-        self.episode += 1
-        self._save()
+        with deferred_interrupts():
+            self.episodes_log.write(row)
+            self.history.append(
+                {"success_rate": row["success_rate"], "grasp_success": row["grasp_success"]}
+            )
+            self.episode += 1
+            self._save()
         if on_episode is not None:
             on_episode(self._report(row))
 
@@ -515,6 +519,32 @@ class Trainer(EpisodeHook):
             running_success=float(np.mean(sr)) if sr else float("nan"),
             running_grasp=float(np.mean(gs)) if gs else float("nan"),
         )
+
+
+@contextmanager
+def deferred_interrupts() -> Iterator[None]:
+    """Hold Ctrl-C and SIGTERM until the block ends, then stop as they would have.
+
+    An episode's log row and the checkpoint that counts it are written together, so a
+    stop never leaves a row that no checkpoint counts. Outside the main thread, where
+    no handler can be set, the block runs unguarded.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+    # A handler that Python did not install reads as None and cannot be put back: leave it.
+    signals = [sig for sig in (signal.SIGINT, signal.SIGTERM) if signal.getsignal(sig) is not None]
+    handlers = {
+        sig: signal.signal(sig, lambda signum, frame: held.append(signum)) for sig in signals
+    }
+    try:
+        yield
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+    if held:
+        signal.raise_signal(held[0])  # now handled by the handler it was meant for
 
 
 def stored_actors(run_dir: Path) -> int:

@@ -10,15 +10,18 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import ray
 
-from gsctl.actors import ActorPool, checked_actors, ray_session, usable_cpus
+from gsctl.actions import GRASP, Action, Outcome
+from gsctl.actors import ActorPool, _Collector, checked_actors, ray_session, usable_cpus
+from gsctl.agents.policy import Decision
 from gsctl.bench import measure_throughput
 from gsctl.checkpoints import load_checkpoint
 from gsctl.config import smoke
 from gsctl.results import read_csv
-from gsctl.rollout import TRAIN_CATEGORY, episode_seed, training_reset_options
+from gsctl.rollout import TRAIN_CATEGORY, Step, episode_seed, training_reset_options
 from gsctl.training import Trainer
 
 
@@ -42,6 +45,33 @@ def check_logs(run: Path, episodes: int, updates_per_step: int = 1) -> list[dict
     iterations = [int(r["iteration"]) for r in steps]
     assert iterations == [updates_per_step * i for i in range(1, len(steps) + 1)]
     return rows
+
+
+def _played(collector: _Collector, values: list[float], terminated: bool) -> list:
+    """Feed `collector` one step per value, each decided on the last one's next state."""
+    rng = np.random.default_rng(0)
+    obs = {"color": np.zeros((4, 4, 3), np.uint8), "height": rng.random((4, 4), np.float32)}
+    for i, value in enumerate(values):
+        next_obs = {
+            "color": np.zeros((4, 4, 3), np.uint8),
+            "height": rng.random((4, 4), np.float32),
+        }
+        last = i == len(values) - 1
+        decision = Decision(Action(GRASP, 0, 1, 2), value, explored=False, best_value=value)
+        step = Step(i, obs, decision, 0.0, next_obs, last and terminated, last and not terminated,
+                    {}, Outcome(GRASP))  # fmt: skip
+        collector.on_step(None, None, step)
+        obs = next_obs
+    return collector.steps
+
+
+@pytest.mark.parametrize("bootstrap", [True, False])
+def test_each_step_carries_the_best_value_of_the_decision_on_its_next_state(bootstrap):
+    config = smoke().with_overrides(train={"actor_bootstrap": bootstrap})
+    steps = _played(_Collector(config), [0.3, 0.7, 0.2], terminated=False)
+    futures = [step.future for step in steps]
+    # The last action's next state was never decided on: the learner evaluates it.
+    assert futures == ([0.7, 0.2, None] if bootstrap else [None, None, None])
 
 
 @pytest.mark.slow

@@ -145,7 +145,8 @@ def hand_maps() -> np.ndarray:
 def test_greedy_is_the_argmax_over_all_maps():
     q = hand_maps()
     decision = epsilon_greedy(q, 0.0, np.random.default_rng(0))
-    assert decision == Decision(Action(GRASP, 2, 3, 4), pytest.approx(0.9), explored=False)
+    best = pytest.approx(0.9)
+    assert decision == Decision(Action(GRASP, 2, 3, 4), best, explored=False, best_value=best)
     assert greedy_action(q)[0] == Action(GRASP, 2, 3, 4)
     assert best_in_kind(q, RIGHT_SLIDE) == (Action(RIGHT_SLIDE, 3, 10, 1), pytest.approx(0.6))
     q[LEFT_SLIDE, 0, 0, 0] = np.nan
@@ -166,6 +167,7 @@ def test_exploration_draws_uniform_kinds_at_their_own_argmax():
         kind = decision.action.kind
         assert decision.action == best[kind]
         assert decision.q_value == pytest.approx(float(q[kind].max()))
+        assert decision.best_value == pytest.approx(0.9)  # the bootstrap, whatever was drawn
         counts[kind] += 1
     np.testing.assert_allclose(counts / draws, np.full(3, 1 / 3), atol=0.04)
 
@@ -287,6 +289,30 @@ def test_next_decision_reuses_the_target_maps(reuse):
     learner.act(next_obs, 0.0, np.random.default_rng(0))
     assert len(net.modes_seen) == calls + (1 if reuse else 2)  # kept maps serve one decision
     assert not np.allclose(learner.q_maps(next_obs), before_step)  # the step changed the maps
+
+
+def test_a_known_future_replaces_the_pass_over_the_next_state():
+    # An actor's decision on s' already holds max_a Q(s', a): given as `future`, it is
+    # exactly the bootstrap the learner would compute, with one forward pass fewer.
+    steps = [transition(i, Action(i % 3, i % 4, i + 2, 2 * i), 0.5, False) for i in range(4)]
+    own, given = (GSLearner(FakeQNet(seed=0), config(replay_batch=1), CPU) for _ in range(2))
+    for t in steps:
+        future = float(given.q_maps({"color": t.next_color, "height": t.next_height}).max())
+        calls, replayed = len(given.qnet.modes_seen), min(1, len(given.replay))
+        assert given.update(t, future=future) == own.update(t)
+        assert len(given.qnet.modes_seen) == calls + replayed  # no pass over the new s'
+    for a, b in zip(own.qnet.state_dict().values(), given.qnet.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+    np.testing.assert_array_equal(own.replay.priorities, given.replay.priorities)
+
+
+def test_the_future_is_the_bootstrap_of_the_new_transition_only():
+    learner = GSLearner(FixedQNet(hand_maps()), config(replay_batch=0, gamma=0.5), CPU)
+    t = transition(1, Action(GRASP, 2, 3, 4), 0.5, False)
+    assert learner._targets([t], future=0.2)[0] == pytest.approx(0.5 + 0.5 * 0.2)
+    assert learner._targets([t])[0] == pytest.approx(0.5 + 0.5 * 0.9)  # max of hand_maps
+    done = transition(1, Action(GRASP, 2, 3, 4), 1.0, True)
+    assert learner._targets([done], future=0.2)[0] == pytest.approx(1.0)
 
 
 def test_state_round_trip_continues_identically():

@@ -20,6 +20,7 @@ from gsctl.rollout import episode_objects, training_reset_options
 from gsctl.training import (
     EPISODE_COLUMNS,
     STEP_COLUMNS,
+    deferred_interrupts,
     epsilon_for,
 )
 
@@ -251,3 +252,26 @@ def test_packed_fraction_draws_packed_grids_from_the_episode_seed(tmp_path):
                               "--run-dir", str(tmp_path / "bad")])  # fmt: skip
     assert bad.exit_code == 1 and "--packed-fraction: expected 0 to 1" in bad.output
     assert not (tmp_path / "bad").exists()
+
+
+def _stop(signum, frame):
+    raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_stop_during_the_save_lands_after_it(sig):
+    # The row and the checkpoint that counts it are written together: a stop in between
+    # is held until both are written, then acts as it would have (gsctl's CLI makes
+    # SIGTERM stop like Ctrl-C).
+    previous = signal.signal(signal.SIGTERM, _stop)
+    written = []
+    try:
+        with pytest.raises(KeyboardInterrupt), deferred_interrupts():
+            os.kill(os.getpid(), sig)
+            time.sleep(0.05)  # handlers run between bytecodes: give this one its chance
+            written.append("row and checkpoint")
+    finally:
+        assert signal.getsignal(signal.SIGTERM) is _stop
+        signal.signal(signal.SIGTERM, previous)
+    assert written == ["row and checkpoint"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -24,6 +24,11 @@ With `TrainConfig.reuse_target_maps`, the Q maps of the new state s' computed fo
 the target are kept, and the next decision, when it is asked for that very state,
 reuses them instead of a fresh forward pass: it acts on weights one SGD step old,
 as VPG does, and a training step costs one full forward pass fewer.
+
+With actors the same pass is shared the other way round (`TrainConfig.actor_bootstrap`):
+the actor's decision on s' already computed max_a Q(s', a), and `update(..., future=)`
+takes it as the new transition's bootstrap term instead of evaluating s' again, so each
+transition costs one full forward pass in all, as in the sequential loop.
 """
 
 from __future__ import annotations
@@ -106,7 +111,12 @@ class PixelwiseLearner:
             return epsilon_greedy(self._values(kept[2]), epsilon, rng)
         return epsilon_greedy(self.q_maps(obs), epsilon, rng)
 
-    def update(self, transition: Transition | None, progress: float | None = None) -> float:
+    def update(
+        self,
+        transition: Transition | None,
+        progress: float | None = None,
+        future: float | None = None,
+    ) -> float:
         """Train on the new transition plus k replayed ones; store the new one.
 
         Args:
@@ -114,6 +124,9 @@ class PixelwiseLearner:
                 replayed transitions (the extra updates of `train.updates_per_step`).
             progress: Training progress in [0, 1] (e.g. episode / episodes); anneals
                 beta from `replay_beta_start` to 1. None keeps the last value given.
+            future: max_a Q(s', a) of the new transition as the network that acted saw
+                s' (an actor's next decision); None evaluates s' here. Learners that do
+                not bootstrap, and double_q, ignore it.
 
         Returns:
             The optimised loss: mean over the batch of weight x per-sample loss (NaN when
@@ -130,7 +143,10 @@ class PixelwiseLearner:
         if not batch:
             return float("nan")
         self._kept = None
-        targets = torch.as_tensor(self._targets(batch), dtype=torch.float32, device=self.device)
+        known = None if transition is None else future
+        targets = torch.as_tensor(
+            self._targets(batch, known), dtype=torch.float32, device=self.device
+        )
         sample_weights = torch.as_tensor(
             np.concatenate([[1.0] * len(fresh), weights]), dtype=torch.float32, device=self.device
         )
@@ -210,7 +226,8 @@ class PixelwiseLearner:
     def _values(self, maps: np.ndarray) -> np.ndarray:
         return maps
 
-    def _targets(self, batch: list[Transition]) -> np.ndarray:
+    def _targets(self, batch: list[Transition], future: float | None = None) -> np.ndarray:
+        """(B,) targets of a batch; `future` is batch[0]'s bootstrap term when known."""
         raise NotImplementedError
 
     def _losses(self, predicted: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
@@ -291,14 +308,18 @@ class GSLearner(PixelwiseLearner):
         best = int(np.argmax(online))
         return float(self._raw_maps(self.target_net, color, height).reshape(-1)[best])
 
-    def _targets(self, batch: list[Transition]) -> np.ndarray:
+    def _targets(self, batch: list[Transition], future: float | None = None) -> np.ndarray:
         gamma = self.config.train.gamma
-        targets = [
-            t.reward
-            if t.done
-            else t.reward + gamma * self._future(t.next_color, t.next_height, i == 0)
-            for i, t in enumerate(batch)
-        ]
+        if self.target_net is not None:
+            future = None  # the target network's value at the argmax: only this process has it
+        targets = []
+        for i, t in enumerate(batch):
+            if t.done:
+                targets.append(t.reward)
+            elif i == 0 and future is not None:
+                targets.append(t.reward + gamma * future)
+            else:
+                targets.append(t.reward + gamma * self._future(t.next_color, t.next_height, i == 0))
         return np.array(targets, dtype=np.float32)
 
     def _losses(self, predicted: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:

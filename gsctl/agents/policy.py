@@ -43,6 +43,9 @@ class Decision:
     """The network's value at the chosen action (nan for non-learning policies)."""
     explored: bool
     """The epsilon branch chose the action kind at random."""
+    best_value: float = float("nan")
+    """The largest value over all 3 x R maps, max_a Q(s, a), whatever was chosen (the
+    bootstrap term of the step that led to s); nan for non-learning policies."""
 
 
 class Policy(Protocol):
@@ -139,9 +142,9 @@ def epsilon_greedy(q: np.ndarray, epsilon: float, rng: np.random.Generator) -> D
     """
     if rng.random() < epsilon:
         action, value = best_in_kind(q, int(rng.integers(len(ACTION_NAMES))))
-        return Decision(action, value, explored=True)
+        return Decision(action, value, explored=True, best_value=float(np.nanmax(q)))
     action, value = greedy_action(q)
-    return Decision(action, value, explored=False)
+    return Decision(action, value, explored=False, best_value=value)
 
 
 class Actor(Protocol):

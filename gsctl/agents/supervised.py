@@ -67,7 +67,7 @@ class SupervisedLearner(PixelwiseLearner):
     def _values(self, maps: np.ndarray) -> np.ndarray:
         return torch.sigmoid(torch.from_numpy(maps)).numpy()
 
-    def _targets(self, batch: list[Transition]) -> np.ndarray:
+    def _targets(self, batch: list[Transition], future: float | None = None) -> np.ndarray:
         return np.array([self.label(t) for t in batch], dtype=np.float32)
 
     def _losses(self, predicted: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
