@@ -92,7 +92,7 @@ from gsctl.model.qnet import QNetwork, argmax_action
 from gsctl.results import atomic_write_text
 from gsctl.rollout import EpisodeHook, run_episode
 from gsctl.sim.env import GraspSlideEnv
-from gsctl.training import Trainer, resolve_device
+from gsctl.training import EpisodeReport, Trainer, resolve_device
 
 BENCH_OBJECTS = 10
 """Objects in the benchmark clutters (the paper's training N)."""
@@ -142,6 +142,8 @@ SERIES: tuple[tuple[str, str], ...] = (
     ("iterations_per_hour_actors", "/h"),
     ("updates_per_hour_actors", "/h"),
     ("throughput_ratio", "x"),
+    ("throughput_learner_wait_fraction", "of wall"),
+    ("throughput_actor_busy_fraction", "of wall"),
 )
 """Measured figures in report order, with their units; each has _min and _max companions."""
 SETTINGS: tuple[str, ...] = (
@@ -711,19 +713,30 @@ THROUGHPUT_KEYS: tuple[str, ...] = (
     "throughput_actors",
     "throughput_episodes_sequential",
     "throughput_episodes_actors",
+    "throughput_learner_wait_fraction",
+    "throughput_actor_busy_fraction",
 )
 """The figures and settings of the "throughput" part (absent unless it is asked for)."""
 THROUGHPUT_SECONDS = 300.0
 """Wall seconds of each of the two training runs of the throughput measurement."""
 
 
-def _train_for(config: Config, seconds: float, folder: Path) -> tuple[int, int, float]:
+def _train_for(
+    config: Config, seconds: float, folder: Path, log: Callable[[str], None] = lambda _: None
+) -> tuple[Trainer, float]:
     """Train `config` in `folder` for about `seconds` of wall clock (the run stops after
-    the first episode that ends past it); (iterations, episodes, elapsed seconds)."""
+    the first episode that ends past it, each logged); the trainer and the seconds."""
     trainer = Trainer(config, folder)
     start = time.perf_counter()
-    episodes = trainer.run(stop=lambda: time.perf_counter() - start >= seconds)
-    return int(trainer.learner.iteration), episodes, time.perf_counter() - start
+
+    def logged(report: EpisodeReport) -> None:
+        log(
+            f"  episode {report.episode}: {report.row['iterations']} iterations, "
+            f"{time.perf_counter() - start:.0f} of {seconds:.0f} s"
+        )
+
+    trainer.run(logged, stop=lambda: time.perf_counter() - start >= seconds)
+    return trainer, time.perf_counter() - start
 
 
 def measure_throughput(
@@ -739,8 +752,12 @@ def measure_throughput(
 
     Returns:
         iterations_per_hour_sequential, iterations_per_hour_actors,
-        updates_per_hour_actors, throughput_ratio (actors / sequential), and the
-        settings throughput_seconds, throughput_actors and the episodes each run played.
+        updates_per_hour_actors, throughput_ratio (actors / sequential), the settings
+        throughput_seconds, throughput_actors and the episodes each run learned from,
+        and where the actors run's time went: throughput_learner_wait_fraction (of its
+        wall time the learner waited for the next episode in order) and
+        throughput_actor_busy_fraction (the actors' seconds in the episodes learned
+        from, over actors x wall time; episodes still in flight at the end not counted).
     """
     actors = usable_cpus()
     base = config.with_overrides(train={"seed": BENCH_SEED, "episodes": 100_000, "device": "cpu"})
@@ -749,11 +766,13 @@ def measure_throughput(
     try:
         with tempfile.TemporaryDirectory(prefix="gsctl-throughput-") as tmp:
             log(f"throughput: sequential training for {seconds:.0f} s ...")
-            seq_iterations, seq_episodes, seq_s = _train_for(base, seconds, Path(tmp) / "seq")
+            seq, seq_s = _train_for(base, seconds, Path(tmp) / "seq", log)
+            seq_iterations, seq_episodes = int(seq.learner.iteration), seq.episode
             log(f"  {seq_iterations} iterations, {seq_episodes} episodes in {seq_s:.0f} s")
             log(f"throughput: {actors} actors and a learner for {seconds:.0f} s ...")
             parallel = base.with_overrides(train={"actors": actors})
-            act_iterations, act_episodes, act_s = _train_for(parallel, seconds, Path(tmp) / "act")
+            act, act_s = _train_for(parallel, seconds, Path(tmp) / "act", log)
+            act_iterations, act_episodes = int(act.learner.iteration), act.episode
             log(f"  {act_iterations} updates, {act_episodes} episodes in {act_s:.0f} s")
     finally:
         torch.set_num_threads(threads)
@@ -769,6 +788,8 @@ def measure_throughput(
         "throughput_actors": actors,
         "throughput_episodes_sequential": seq_episodes,
         "throughput_episodes_actors": act_episodes,
+        "throughput_learner_wait_fraction": act.waited_s / act_s,
+        "throughput_actor_busy_fraction": act.played_s / (actors * act_s),
     }
 
 

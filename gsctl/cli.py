@@ -12,7 +12,7 @@ import json
 import math
 import signal
 import sys
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager, nullcontext
 from datetime import datetime
 from enum import StrEnum
@@ -21,9 +21,18 @@ from typing import Annotated, Any
 
 import torch
 import typer
+from rich import box
 from rich.console import Console
 from rich.markup import escape
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.measure import Measurement
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 from rich.table import Table
 
 from gsctl import __version__
@@ -46,10 +55,19 @@ from gsctl.config import (
     with_feed,
 )
 from gsctl.errors import GsctlError
-from gsctl.evaluation import PolicySpec, plan_evaluation, policy_rules, policy_spec, run_evaluation
+from gsctl.evaluation import (
+    PolicySpec,
+    ProgressLines,
+    clock,
+    plan_evaluation,
+    policy_rules,
+    policy_spec,
+    run_evaluation,
+)
 from gsctl.export import export_checkpoint
 from gsctl.recording import EpisodeRecorder
 from gsctl.sim.scenario_check import check_scenario, render_scenario
+from gsctl.tensorboard_log import TENSORBOARD_OFF, open_tensorboard
 from gsctl.training import (
     EpisodeReport,
     Trainer,
@@ -59,7 +77,7 @@ from gsctl.training import (
     stored_actors,
     stored_preset,
 )
-from gsctl.visualize import write_training_curve
+from gsctl.visualize import CURVE_AXES, check_video_path, write_training_curve
 
 app = typer.Typer(
     name="gsctl",
@@ -100,7 +118,12 @@ SeedOption = Annotated[int, typer.Option(help="Evaluation seed.")]
 OutOption = Annotated[Path | None, typer.Option(help="Output folder for the CSV files.")]
 PolicyOption = Annotated[PolicyName, typer.Option(help="Policy to evaluate.")]
 WorkersOption = Annotated[
-    int, typer.Option(min=1, help="Parallel episode processes (Ray tasks when above 1).")
+    int | None,
+    typer.Option(
+        min=1,
+        help="Parallel episode processes, Ray actors when above 1 (default: the CPUs gsctl "
+        "may use here; 1 runs in this process). The rows are the same for any number.",
+    ),
 ]
 LearnOption = Annotated[
     bool, typer.Option("--learn", help="Test-time learning within each episode (VPG).")
@@ -120,6 +143,9 @@ AddressOption = Annotated[
         help="Ray cluster for the parallel work: auto or HOST:PORT of its head node "
         "(default: a local Ray instance, started and stopped here)."
     ),
+]
+QuietOption = Annotated[
+    bool, typer.Option("--quiet", help="No progress bar or lines; the table and files only.")
 ]
 RulesOption = Annotated[
     str | None,
@@ -310,6 +336,13 @@ def train(
         parallel = bool(actors) or (resume and actors is None and stored_actors(folder) > 0)
         with ray_session(address, usable_cpus()) if parallel else nullcontext():
             trainer = Trainer(config, folder, resume=resume, episodes=episodes, actors=actors)
+            view = open_tensorboard(
+                trainer.run_dir, trainer.episode, int(trainer.learner.iteration)
+            )
+            if view is None:
+                console.print(TENSORBOARD_OFF, highlight=False, soft_wrap=True)
+            else:
+                trainer.views.append(view)
             total = trainer.config.train.episodes
             console.print(
                 f"training {trainer.config.train.method} ({trainer.config.preset}, "
@@ -326,6 +359,13 @@ def train(
                 )
                 raise typer.Exit(130) from None
         console.print(f"done: {trainer.episode} episodes in {trainer.run_dir}")
+        if trainer.actors_wall_s > 0:
+            wall, count = trainer.actors_wall_s, trainer.config.train.actors
+            console.print(
+                f"actors: {clock(wall)} of wall clock; the {count} actors played the "
+                f"learned episodes for {trainer.played_s / (count * wall):.0%} of it, and "
+                f"the learner waited for the next episode {trainer.waited_s / wall:.0%} of it"
+            )
 
 
 def _interrupt(signum: int, frame: Any) -> None:
@@ -373,17 +413,35 @@ def _train_with_progress(trainer: Trainer, quiet: bool, address: str | None) -> 
 # ----------------------------------------------------------------------- evaluation
 
 
-def _summary_table(title: str, summary: list[dict[str, Any]]) -> Table:
-    table = Table(title=title)
-    for name in ("category", "episodes", "success rate", "grasp success", "completion",
-                 "action efficiency", "actions", "s / episode"):  # fmt: skip
-        table.add_column(name, justify="left" if name == "category" else "right")
+SUMMARY_HEADERS = ("category", "episodes", "success\nrate", "grasp\nsuccess", "completion",
+                   "action\nefficiency", "actions", "s / ep")  # fmt: skip
+"""Headers of the printed summary table (two lines where that keeps it in 80 columns)."""
+
+
+def _summary_table(title: str, summary: list[dict[str, Any]], width: int) -> Table:
+    """The summary rows as a table that fits `width` columns: with each metric's 95%
+    confidence half-width where there is room, else the means alone (summary.csv has all)."""
+    for with_ci in (True, False):
+        table = _summary_rows(title, summary, with_ci)
+        # Measured unconstrained: the widest the table would like to be.
+        if Measurement.get(console, console.options.update_width(10_000), table).maximum <= width:
+            return table
+    table.caption = "means; their 95% confidence intervals are in summary.csv"
+    return table
+
+
+def _summary_rows(title: str, summary: list[dict[str, Any]], with_ci: bool) -> Table:
+    table = Table(
+        title=title, box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False, collapse_padding=True
+    )
+    for name in SUMMARY_HEADERS:
+        table.add_column(name, justify="left" if name == "category" else "right", no_wrap=True)
     for row in summary:
 
         def cell(key: str, row: dict[str, Any] = row) -> str:
-            ci = row.get(f"{key}_ci95")
+            ci = row.get(f"{key}_ci95") if with_ci else None
             text = _fmt(row[key])
-            return text if ci is None or ci != ci else f"{text} ± {ci:.3f}"
+            return text if text == "-" or ci is None or ci != ci else f"{text} ± {ci:.3f}"
 
         table.add_row(
             row["category"],
@@ -398,39 +456,48 @@ def _summary_table(title: str, summary: list[dict[str, Any]]) -> Table:
     return table
 
 
+@contextmanager
+def _episode_progress(
+    title: str, total: int, quiet: bool = False
+) -> Iterator[Callable[[dict[str, Any]], None]]:
+    """What to call with each finished episode's row: a progress bar on a terminal, one
+    plain line per episode otherwise (a log, a pipe, nohup), nothing when `quiet`."""
+    if quiet:
+        yield lambda row: None
+        return
+    if not sys.stdout.isatty():
+        yield ProgressLines(title, total, _log)
+        return
+    columns = (TextColumn(f"[bold]{title}"), BarColumn(), MofNCompleteColumn(),
+               TimeElapsedColumn(), TimeRemainingColumn())  # fmt: skip
+    with Progress(*columns, console=console) as progress:
+        task = progress.add_task("", total=total)
+        yield lambda row: progress.advance(task)
+
+
 def _evaluate_and_print(
     spec: PolicySpec,
     jobs: list[Any],
     categories: list[str],
     out: Path,
-    workers: int,
+    workers: int | None,
     title: str,
     recorder: EpisodeRecorder | None = None,
     address: str | None = None,
+    quiet: bool = False,
 ) -> None:
-    with Progress(
-        TextColumn(f"[bold]{title}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=console,
-        disable=not sys.stdout.isatty(),
-    ) as progress:
-        task = progress.add_task("", total=len(jobs))
+    if recorder is not None:
+        workers = 1  # pictures and videos are taken in this process
+    elif workers is None:
+        workers = usable_cpus()
+    with _episode_progress(title, len(jobs), quiet) as on_row:
         summary = run_evaluation(
-            spec,
-            jobs,
-            categories,
-            out,
-            _command_line(),
-            workers if recorder is None else 1,
-            recorder,
-            lambda row: progress.advance(task),
-            address,
+            spec, jobs, categories, out, _command_line(), workers, recorder, on_row, address
         )
     if recorder is not None:
         recorder.close()
-    console.print(_summary_table(f"{title} ({spec.kind}, rules {policy_rules(spec)})", summary))
+    heading = f"{title} ({spec.kind}, rules {policy_rules(spec)})"
+    console.print(_summary_table(heading, summary, console.width))
     console.print(f"wrote {out / 'episodes.csv'} and {out / 'summary.csv'}")
 
 
@@ -450,20 +517,29 @@ def eval_command(
     out: OutOption = None,
     policy: PolicyOption = PolicyName.learned,
     preset_name: PresetOption = PresetName.lite,
-    record: Annotated[Path | None, typer.Option(help="MP4 video of the first episode.")] = None,
+    record: Annotated[
+        Path | None,
+        typer.Option(
+            help="Video of the first episode, beside it the heightmaps and each action: "
+            "FILE.mp4 (H.264 where OpenCV has it, else VP9) or FILE.webm (VP9)."
+        ),
+    ] = None,
     heatmaps: Annotated[
         Path | None, typer.Option(help="Folder for one Q-map PNG per decision (first episode).")
     ] = None,
-    workers: WorkersOption = 1,
+    workers: WorkersOption = None,
     learn: LearnOption = False,
     rules: RulesOption = None,
     device: DeviceOption = "auto",
     gui: GuiOption = False,
     address: AddressOption = None,
     feed: FeedOption = None,
+    quiet: QuietOption = False,
 ) -> None:
     """Evaluate a policy greedily on clutter densities and scenario files."""
     with user_errors():
+        if record is not None:
+            check_video_path(record)  # before any work: a video that cannot be written
         if heatmaps is not None and policy.value != "learned":
             raise GsctlError("--heatmaps: Q maps exist only for --policy learned")
         densities = [d.value for d in density or []]
@@ -476,7 +552,9 @@ def eval_command(
         )
         folder = out or Path("results") / f"eval-{policy.value}-{_stamp()}"
         recorder = EpisodeRecorder(record, heatmaps) if record or heatmaps else None
-        _evaluate_and_print(spec, jobs, categories, folder, workers, "eval", recorder, address)
+        _evaluate_and_print(
+            spec, jobs, categories, folder, workers, "eval", recorder, address, quiet
+        )
 
 
 app.command("evaluate", help="Alias of `gsctl eval`.")(eval_command)
@@ -490,12 +568,13 @@ def test_clutter(
     out: OutOption = None,
     policy: PolicyOption = PolicyName.learned,
     preset_name: PresetOption = PresetName.lite,
-    workers: WorkersOption = 1,
+    workers: WorkersOption = None,
     learn: LearnOption = False,
     rules: RulesOption = None,
     device: DeviceOption = "auto",
     address: AddressOption = None,
     feed: FeedOption = None,
+    quiet: QuietOption = False,
 ) -> None:
     """The paper's Table 1: min, medium, max clutter and the complicated scenarios."""
     with user_errors():
@@ -505,7 +584,7 @@ def test_clutter(
         )
         folder = out or Path("results") / f"test-clutter-{policy.value}-{_stamp()}"
         _evaluate_and_print(
-            spec, jobs, categories, folder, workers, "test-clutter", address=address
+            spec, jobs, categories, folder, workers, "test-clutter", address=address, quiet=quiet
         )
 
 
@@ -644,10 +723,17 @@ def curve(
     ],
     out: Annotated[Path, typer.Option(help="PNG file to write.")],
     window: Annotated[int, typer.Option(min=1, help="Moving-average window, episodes.")] = 50,
+    overlay: Annotated[
+        bool,
+        typer.Option("--overlay", help="Each run its own curves on one figure (to compare runs)."),
+    ] = False,
+    x: Annotated[
+        str, typer.Option("--x", help="Horizontal axis: " + " or ".join(CURVE_AXES) + ".")
+    ] = "episode",
 ) -> None:
     """Draw a training curve (success rate, grasp success vs episode) from episodes.csv."""
     with user_errors():
-        write_training_curve(runs, out, window)
+        write_training_curve(runs, out, window, overlay, x)
         console.print(f"wrote {out}")
 
 

@@ -62,6 +62,7 @@ from gsctl.errors import GsctlError
 from gsctl.evaluation import (
     SUMMARY_COLUMNS,
     PolicySpec,
+    ProgressLines,
     evaluate,
     plan_jobs,
     write_results,
@@ -656,7 +657,8 @@ def run_compare(
                 checkpoint=str(checkpoint),
             )
         log(f"evaluating {variant}: {len(episode_jobs)} episodes (seed {eval_seed})")
-        rows = evaluate(spec, episode_jobs, workers=jobs, address=address)
+        lines = ProgressLines(f"  {variant}", len(episode_jobs), log)
+        rows = evaluate(spec, episode_jobs, workers=jobs, progress=lines, address=address)
         summary = write_results(out / "eval" / variant, rows, chosen)
         summaries[variant] = summary
         trained = _episodes_done(item.run_dir) if item is not None else 0

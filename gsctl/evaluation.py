@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Callable, Sequence
+import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -424,10 +425,20 @@ def _run_jobs(
     return rows
 
 
-def _worker(spec: PolicySpec, jobs: list[EpisodeJob]) -> list[dict[str, Any]]:
-    """One share of the jobs in a Ray worker process, torch on one thread."""
-    torch.set_num_threads(1)
-    return _run_jobs(spec, jobs)
+class EpisodeWorker:
+    """A policy and an environment that play evaluation episodes (one Ray actor, torch
+    on one thread)."""
+
+    def __init__(self, spec: PolicySpec) -> None:
+        torch.set_num_threads(1)
+        self.spec = spec
+        self.policy, self.hooks = build_policy(spec)
+        self.rules = policy_rules(spec)
+        self.env = GraspSlideEnv(spec.config)
+
+    def play(self, job: EpisodeJob) -> dict[str, Any]:
+        """The episodes.csv row of one job."""
+        return evaluate_episode(self.env, self.policy, job, self.spec.kind, self.rules, self.hooks)
 
 
 def evaluate(
@@ -440,10 +451,11 @@ def evaluate(
 ) -> list[dict[str, Any]]:
     """Run every job with the spec's policy and return the episode rows in job order.
 
-    With `workers` > 1 the jobs are dealt round-robin to that many Ray tasks (each its
-    own process and PyBullet client) on a local Ray instance, or on the cluster at
-    `address`; every episode is seeded on its own, so the rows are the same as with one
-    worker. `hook` (pictures, videos) runs only in-process, on the first job.
+    With `workers` > 1, that many Ray actors (each its own process, PyBullet client and
+    policy) on a local Ray instance, or on the cluster at `address`, take the jobs one
+    at a time as they become free; every episode is seeded on its own, so the rows are
+    the same as with one worker. `progress` sees each row as its episode finishes.
+    `hook` (pictures, videos) runs only in-process, on the first job.
 
     Raises:
         ClusterError: the cluster at `address` cannot be reached.
@@ -451,19 +463,63 @@ def evaluate(
     if workers <= 1 or len(jobs) <= 1:
         return _run_jobs(spec, jobs, hook, progress)
     workers = min(workers, len(jobs))
-    shares = [list(jobs[i::workers]) for i in range(workers)]
+    rows: list[dict[str, Any] | None] = [None] * len(jobs)
     with ray_session(address, workers):
-        task = ray.remote(num_cpus=1)(_worker)
-        pending = {task.remote(spec, share): share for share in shares}
-        by_job: dict[tuple[str, str, int], dict[str, Any]] = {}
-        while pending:
-            (ref,), _ = ray.wait(list(pending), num_returns=1)
-            share = pending.pop(ref)
-            for job, row in zip(share, ray.get(ref), strict=True):
-                by_job[(job.category, job.scenario, job.episode)] = row
-                if progress is not None:
-                    progress(row)
-    return [by_job[(j.category, j.scenario, j.episode)] for j in jobs]
+        actor = ray.remote(num_cpus=1)(EpisodeWorker)
+        idle = [actor.remote(spec) for _ in range(workers)]
+        running: dict[Any, tuple[Any, int]] = {}
+        waiting = list(range(len(jobs)))
+        while waiting or running:
+            while idle and waiting:
+                worker, index = idle.pop(), waiting.pop(0)
+                running[worker.play.remote(jobs[index])] = (worker, index)
+            (ref,), _ = ray.wait(list(running), num_returns=1)
+            worker, index = running.pop(ref)
+            rows[index] = ray.get(ref)
+            idle.append(worker)
+            if progress is not None:
+                progress(rows[index])
+        for worker in idle:
+            ray.kill(worker)
+    return [row for row in rows if row is not None]
+
+
+def clock(seconds: float) -> str:
+    """Seconds as H:MM:SS, or M:SS under an hour."""
+    minutes, secs = divmod(int(round(seconds)), 60)
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours}:{minutes:02d}:{secs:02d}" if hours else f"{minutes}:{secs:02d}"
+
+
+class ProgressLines:
+    """One plain line per finished episode, for logs where no progress bar shows: what
+    the episode did, how many of the run's episodes are done, and an estimate of the
+    time left (the mean time per finished episode so far).
+
+    Args:
+        title: what the line starts with (the command, or the variant being evaluated).
+        total: the episodes of the run.
+        write: where each line goes.
+    """
+
+    def __init__(self, title: str, total: int, write: Callable[[str], None]) -> None:
+        self.title = title
+        self.total = total
+        self.write = write
+        self.done = 0
+        self.start = time.perf_counter()
+
+    def __call__(self, row: Mapping[str, Any]) -> None:
+        """Report one finished episode's episodes.csv row."""
+        self.done += 1
+        elapsed = time.perf_counter() - self.start
+        left = elapsed / self.done * (self.total - self.done)
+        where = row["scenario"] or f"episode {row['episode']}"
+        self.write(
+            f"{self.title} {self.done}/{self.total}: {row['category']} {where}: placed "
+            f"{row['placed']}/{row['objects']} in {row['actions']} actions, "
+            f"{row['wall_s']:.0f} s; {clock(elapsed)} elapsed, about {clock(left)} left"
+        )
 
 
 def run_evaluation(

@@ -95,11 +95,14 @@ class Step:
 
 
 class EpisodeHook:
-    """Something that watches an episode: a learner, a recorder, a timer. Both methods
-    do nothing unless overridden."""
+    """Something that watches an episode: a learner, a recorder, a timer. Every method
+    does nothing unless overridden."""
 
     def on_reset(self, env: GraspSlideEnv, policy: Policy, obs: Observation, info: Any) -> None:
         """The scene is built and the policy has started its episode."""
+
+    def on_decision(self, env: GraspSlideEnv, index: int, decision: Decision) -> None:
+        """Action `index` (0-based) was chosen and is about to run."""
 
     def on_step(self, env: GraspSlideEnv, policy: Policy, step: Step) -> None:
         """An action ran and the policy has seen its outcome."""
@@ -137,7 +140,7 @@ def run_episode(
         seed: the scene's seed.
         options: reset options (objects, density or scenario).
         rng: the policy's random stream.
-        hooks: called after the reset and after every action, in order.
+        hooks: called after the reset, before and after every action, in order.
     """
     start = time.perf_counter()
     obs, info = env.reset(seed=seed, options=dict(options))
@@ -148,6 +151,8 @@ def run_episode(
     outcomes: list[Outcome] = []
     while True:
         decision = policy.act(obs, rng)
+        for hook in hooks:
+            hook.on_decision(env, len(outcomes), decision)
         next_obs, reward, terminated, truncated, info = env.step(decision.action)
         outcome = outcome_of(decision.action.kind, info)
         outcomes.append(outcome)

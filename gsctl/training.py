@@ -63,6 +63,7 @@ from gsctl.rollout import (
     training_reset_options,
 )
 from gsctl.sim.env import GraspSlideEnv
+from gsctl.tensorboard_log import LogView
 
 STEP_COLUMNS: tuple[str, ...] = (
     "episode",
@@ -206,6 +207,16 @@ class Trainer(EpisodeHook):
         """Exploration probability of the episode being run."""
         self.losses: list[float] = []
         """Update losses of the episode being run."""
+        self.waited_s = 0.0
+        """With actors: wall seconds this process spent waiting for an episode to learn
+        from (not saved; the throughput benchmark reads it)."""
+        self.played_s = 0.0
+        """With actors: the actors' wall seconds for the episodes learned (not saved)."""
+        self.actors_wall_s = 0.0
+        """With actors: wall seconds of this process's actors run so far, Ray's start
+        included (not saved)."""
+        self.views: list[LogView] = []
+        """Views of the logs (TensorBoard) shown every steps.csv and episodes.csv row."""
         if resume:
             self._restore()
         else:
@@ -354,7 +365,7 @@ class Trainer(EpisodeHook):
             self.learner.update(None, progress)
         self.losses.append(loss)
         action, outcome = step.transition.action, step.outcome
-        self.steps_log.write(
+        self._log_step(
             {
                 "episode": self.episode,
                 "step": index,
@@ -377,6 +388,12 @@ class Trainer(EpisodeHook):
             }
         )
 
+    def _log_step(self, row: dict[str, Any]) -> None:
+        """Write a steps.csv row and show it to the views."""
+        self.steps_log.write(row)
+        for view in self.views:
+            view.step(row)
+
     def _finish_episode(
         self, row: dict[str, Any], on_episode: Callable[[EpisodeReport], None] | None
     ) -> None:
@@ -388,6 +405,8 @@ class Trainer(EpisodeHook):
             )
             self.episode += 1
             self._save()
+        for view in self.views:
+            view.episode(row)
         if on_episode is not None:
             on_episode(self._report(row))
 
@@ -419,6 +438,8 @@ class Trainer(EpisodeHook):
         finally:
             self.steps_log.close()
             self.episodes_log.close()
+            for view in self.views:
+                view.close()
         return self.episode
 
     def _run_sequential(
@@ -448,6 +469,7 @@ class Trainer(EpisodeHook):
         cfg = self.config
         total = cfg.train.episodes
         actors = checked_actors(cfg.train.actors, address)
+        started = time.perf_counter()
         with ray_session(address, usable_cpus()):
             pool = ActorPool(cfg, actors)
             published = self._publish()
@@ -472,7 +494,9 @@ class Trainer(EpisodeHook):
                 while self.episode < total and not stopped:
                     keep_actors_busy()
                     if self.episode not in finished:
+                        waiting = time.perf_counter()
                         played = pool.next_finished()
+                        self.waited_s += time.perf_counter() - waiting
                         finished[played.episode] = played
                         continue
                     row = self._learn_from(finished.pop(self.episode), keep_actors_busy)
@@ -483,6 +507,7 @@ class Trainer(EpisodeHook):
                     if self.learner.iteration - published[1] >= cfg.train.publish_every:
                         published = self._publish()
                     stopped = stop is not None and stop()
+                    self.actors_wall_s = time.perf_counter() - started
             finally:
                 pool.close()
 
@@ -493,6 +518,7 @@ class Trainer(EpisodeHook):
         its episodes.csv row."""
         self.epsilon = epsilon_for(self.config, played.episode)
         self.losses = []
+        self.played_s += played.wall_s
         for index, step in enumerate(played.steps):
             self._train_on(step, index, played.actor, played.weights_version)
             if between is not None:

@@ -174,6 +174,8 @@ def test_the_throughput_benchmark_trains_both_ways_and_reports_their_ratio():
         results["throughput_episodes_sequential"] >= 1
         and results["throughput_episodes_actors"] >= 1
     )
+    for name in ("throughput_learner_wait_fraction", "throughput_actor_busy_fraction"):
+        assert 0.0 < results[name] < 1.0, name
 
 
 @pytest.mark.slow

@@ -3,9 +3,12 @@
 import json
 
 import pytest
+from rich.console import Console
 from typer.testing import CliRunner
 
-from gsctl.cli import app
+import gsctl.cli as cli
+from gsctl.cli import SUMMARY_HEADERS, app
+from gsctl.evaluation import ProgressLines
 
 runner = CliRunner()
 
@@ -121,10 +124,10 @@ def _episodes(path, first, count):
     from gsctl.results import write_csv
 
     rows = [
-        {"episode": e, "success_rate": 0.1 * (e % 5), "grasp_success": 0.5}
+        {"episode": e, "success_rate": 0.1 * (e % 5), "grasp_success": 0.5, "iterations": 20 * e}
         for e in range(first, first + count)
     ]
-    write_csv(path, ("episode", "success_rate", "grasp_success"), rows)
+    write_csv(path, ("episode", "success_rate", "grasp_success", "iterations"), rows)
     return path
 
 
@@ -140,6 +143,25 @@ def test_curve_joins_a_warm_started_run_after_its_source(tmp_path):
     assert image is not None and image.shape[0] > 100 and image.shape[1] > 100
     result = runner.invoke(app, ["curve", str(second), str(first), "--out", str(out)])
     _one_line_error(result, "a.csv", "episode 0")
+
+
+def test_curve_overlays_runs_that_cover_the_same_episodes(tmp_path):
+    import cv2
+
+    runs = []
+    for name in ("sequential", "actors"):
+        (tmp_path / name).mkdir()
+        runs.append(_episodes(tmp_path / name / "episodes.csv", 0, 30).parent)
+    out = tmp_path / "both.png"
+    args = ["curve", *map(str, runs), "--out", str(out), "--overlay", "--x", "iteration"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    image = cv2.imread(str(out))
+    assert image is not None and image.shape[1] > 900  # widened for the runs' names
+    joined = runner.invoke(app, ["curve", *map(str, runs), "--out", str(out)])
+    _one_line_error(joined, "episode 0")  # joined, the same episodes twice are refused
+    bad = runner.invoke(app, ["curve", str(runs[0]), "--out", str(out), "--x", "hours"])
+    _one_line_error(bad, "--x", "episode", "iteration")
 
 
 def test_bench_refuses_an_unknown_backbone(tmp_path):
@@ -202,3 +224,40 @@ def test_the_paper_preset_feeds_on_the_belt_and_lite_drops():
     from gsctl.config import preset
 
     assert preset("paper").sim.feed == "belt" and preset("lite").sim.feed == "drop"
+
+
+def _summary(categories):
+    metrics = ("success_rate", "grasp_success", "completion", "action_efficiency")
+    return [
+        {"category": c, "episodes": 20, "actions_mean": 12.3, "wall_s_mean": 121.4,
+         **{m: 0.807 for m in metrics}, **{f"{m}_ci95": 0.051 for m in metrics}}
+        for c in categories
+    ]  # fmt: skip
+
+
+@pytest.mark.parametrize("width", [80, 140])
+def test_the_summary_table_fits_its_width_with_whole_headers(width, monkeypatch):
+    console = Console(width=width, record=True)
+    monkeypatch.setattr(cli, "console", console)
+    title = "test-clutter (learned, rules guard=0.02,grasp-clearance,slide-margin=0.1)"
+    console.print(cli._summary_table(title, _summary(["min", "complicated"]), width))
+    text = console.export_text()
+    assert "…" not in text
+    assert max(len(line.rstrip()) for line in text.splitlines()) <= width
+    for word in " ".join(SUMMARY_HEADERS).split():
+        assert word in text
+    assert "complicated" in text
+    # The confidence intervals where there is room; summary.csv has them always.
+    assert ("± 0.051" in text) == (width >= 100)
+
+
+def test_progress_lines_say_what_finished_and_what_is_left():
+    lines = []
+    report = ProgressLines("test-clutter", 4, lines.append)
+    row = {"category": "max", "scenario": "", "episode": 2, "placed": 9, "objects": 20,
+           "actions": 25, "wall_s": 31.2}  # fmt: skip
+    report(row)
+    report({**row, "category": "complicated", "scenario": "03-pillar-boxed", "episode": 0})
+    assert lines[0].startswith("test-clutter 1/4: max episode 2: placed 9/20 in 25 actions, 31 s;")
+    assert lines[1].startswith("test-clutter 2/4: complicated 03-pillar-boxed: placed 9/20")
+    assert all("elapsed, about" in line and line.endswith("left") for line in lines)

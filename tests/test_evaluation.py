@@ -4,9 +4,12 @@ import json
 import math
 
 import cv2
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from gsctl.actions import GRASP, RIGHT_SLIDE, Action
+from gsctl.agents.policy import Decision
 from gsctl.agents.rules import parse_rules
 from gsctl.cli import app
 from gsctl.config import lite, smoke
@@ -19,7 +22,10 @@ from gsctl.evaluation import (
     plan_jobs,
     policy_rules,
 )
+from gsctl.recording import EpisodeRecorder, action_caption
 from gsctl.results import read_csv
+from gsctl.rollout import run_episode
+from gsctl.sim.env import GraspSlideEnv
 
 runner = CliRunner()
 CONTRACT_EPISODE = (
@@ -84,11 +90,13 @@ def _without_wall(rows):
 @pytest.mark.slow
 def test_same_seed_gives_identical_episodes_with_one_or_two_workers():
     spec = PolicySpec("random", smoke())
-    jobs = plan_jobs(["min"], [], 2, 11)
+    jobs = plan_jobs(["min"], [], 3, 11)
     first = evaluate(spec, jobs, workers=1)
     again = evaluate(spec, jobs, workers=1)
-    parallel = evaluate(spec, jobs, workers=2)
+    seen = []  # each row as its episode finishes, whichever worker played it
+    parallel = evaluate(spec, jobs, workers=2, progress=seen.append)
     assert _without_wall(first) == _without_wall(again) == _without_wall(parallel)
+    assert sorted(row["episode"] for row in seen) == [0, 1, 2]
     assert first[0]["seed"] != first[1]["seed"]
     assert not math.isnan(first[0]["success_rate"])
 
@@ -112,6 +120,56 @@ def test_record_and_heatmaps_of_a_learned_policy(tmp_path, write_checkpoint):
     while capture.read()[0]:
         frames += 1
     assert frames > 1
+
+
+class _Scripted:
+    """A policy that plays a fixed list of actions."""
+
+    def __init__(self, actions):
+        self.actions = list(actions)
+
+    def start_episode(self):
+        self.left = list(self.actions)
+
+    def act(self, obs, rng):
+        return Decision(self.left.pop(0), math.nan, explored=False)
+
+    def record_outcome(self, action, outcome):
+        pass
+
+
+@pytest.mark.slow
+def test_video_captions_name_the_action_the_frames_show(monkeypatch):
+    config = smoke().with_overrides(sim={"max_actions": 2})
+    actions = [Action(GRASP, 1, 16, 16), Action(RIGHT_SLIDE, 2, 10, 20)]
+    recorder = EpisodeRecorder(None, None)
+    frames = []  # the caption lines of every frame, and where each action begins and ends
+    recorder.recorder = type("Frames", (), {"add": lambda self, lines: frames.append(lines)})()
+    monkeypatch.setattr("gsctl.recording.caption", lambda image, lines: tuple(lines))
+    env = GraspSlideEnv(config, seed=0)
+    real_step = env.step
+
+    def step(action):
+        frames.append(("begin", actions.index(action)))
+        result = real_step(action)
+        frames.append(("end", actions.index(action)))
+        return result
+
+    monkeypatch.setattr(env, "step", step)
+    try:
+        result = run_episode(env, _Scripted(actions), 5, {"objects": 2}, np.random.default_rng(0),
+                             (recorder,))  # fmt: skip
+    finally:
+        env.close()
+    assert len(result.outcomes) == 2
+    for k, action in enumerate(actions):
+        begin, end = frames.index(("begin", k)), frames.index(("end", k))
+        during = frames[begin + 1 : end]
+        assert during, "no frame while the action ran"
+        assert all(lines == (action_caption(k, action), "running") for lines in during)
+        after = frames[end + 1]  # the frame once it has ended carries its outcome
+        assert after[0] == action_caption(k, action) and after[1].startswith("reward")
+    assert frames[0] == ("start: 2 objects",)
 
 
 @pytest.mark.slow

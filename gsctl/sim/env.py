@@ -10,6 +10,10 @@ Episode end (docs/method.md): terminated when no object is left in the workspace
 `sim.no_change_limit` consecutive actions that changed nothing, or at `sim.action_cap(N)`
 actions for a clutter of N objects.
 
+Gymnasium: `import gsctl` registers this environment as `gsctl/GraspSlide-v0` (and one id
+per density); `gymnasium.make(id, preset=..., density=...)` builds it through
+`gsctl.gym_env.make_env` (docs/api.md).
+
 Determinism: every reset rebuilds the world after `resetSimulation`, the clutter comes from
 an rng seeded by the reset seed and so do the planner's queries; the same seed and the same
 actions give the same heightmaps.
@@ -25,10 +29,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.utils import seeding
 
 from gsctl import scenarios
 from gsctl.actions import GRASP, Action, Outcome, pixel_to_xy, reward
-from gsctl.config import PACKED, Config, rotation_yaw_rad
+from gsctl.config import PACKED, Config, ConfigError, rotation_yaw_rad
 from gsctl.sim.cell import Cell
 from gsctl.sim.primitives import grasp, slide
 from gsctl.sim.shapes import ObjectSpec
@@ -47,13 +52,30 @@ class GraspSlideEnv(gym.Env):
     Args:
         config: full configuration (workspace, sim, rewards, model.rotations, train).
         seed: seed used when `reset` is called without one.
+        options: the scene of a `reset` given no options of its own, in the form of
+            `reset`'s options (e.g. {"density": "min"}); None: config.train.objects objects.
+        render_mode: None or "rgb_array" (gymnasium's convention; `render` works either way).
     """
 
-    metadata = {"render_modes": ["rgb_array"]}
+    # render_fps: the frame rate of gsctl's episode videos (gsctl.visualize.VIDEO_FPS).
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
 
-    def __init__(self, config: Config, seed: int = 0) -> None:
+    def __init__(
+        self,
+        config: Config,
+        seed: int = 0,
+        options: dict[str, Any] | None = None,
+        render_mode: str | None = None,
+    ) -> None:
         super().__init__()
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ConfigError(
+                f"render_mode: unknown mode {render_mode!r}; expected None or "
+                + ", ".join(self.metadata["render_modes"])
+            )
+        self.render_mode = render_mode
         self.config = config
+        self.default_options = dict(options or {})
         n = config.workspace.pixels
         self.rotations = config.model.rotations
         self.observation_space = spaces.Dict(
@@ -63,7 +85,9 @@ class GraspSlideEnv(gym.Env):
             }
         )
         self.action_space = spaces.MultiDiscrete([KINDS, self.rotations, n, n])
-        self._seed_rng = np.random.default_rng(seed)
+        # Unseeded resets draw their scene seed from gymnasium's stream, seeded here and
+        # again by every seeded reset (as gymnasium's checker expects).
+        self._np_random, self._np_random_seed = seeding.np_random(seed)
         self.cell = Cell(config.sim, config.workspace, seed)
         self._objects = 0
         self._actions = 0
@@ -104,21 +128,23 @@ class GraspSlideEnv(gym.Env):
         """Start an episode on a new scene.
 
         Args:
-            seed: scene seed; the same seed gives the same scene. None draws one from the
-                environment's own stream.
+            seed: scene seed; the same seed gives the same scene, and seeds the stream of
+                later unseeded resets. None draws one from that stream (seeded by the
+                constructor's seed until a reset gives one).
             options: at most one of {"scenario": path}, {"objects": N}, {"density": name}
                 ("min", "medium", "max", "complicated", "packed": see
                 scenarios.packed_layout), {"specs": [ObjectSpec, ...]};
-                default a random clutter of config.train.objects.
+                none (or {}): the environment's `options`, else a random clutter of
+                config.train.objects.
 
         Returns:
             (observation, info); info has the same keys as `step`'s.
         """
         super().reset(seed=seed)
         if seed is None:
-            seed = int(self._seed_rng.integers(SEED_SPACE))
+            seed = int(self.np_random.integers(SEED_SPACE))
         rng = np.random.default_rng(seed)
-        specs = self._scene(rng, dict(options or {}))
+        specs = self._scene(rng, dict(options or self.default_options))
         self.cell.reset(seed)
         self.cell.load(specs)
         self.cell.remove_lost()
@@ -126,9 +152,8 @@ class GraspSlideEnv(gym.Env):
         self._actions = 0
         self._no_change = 0
         self._cap = self.config.sim.action_cap(self._objects)
-        color, height = self.cell.observe()
         info = self._info(Outcome(kind=GRASP), steps=self.cell.physics_steps)
-        return {"color": color, "height": height}, info
+        return self._observation(), info
 
     # Actions.
 
@@ -180,7 +205,7 @@ class GraspSlideEnv(gym.Env):
             outcome = replace(
                 outcome, lost=lost, reason="; ".join(r for r in (outcome.reason, left) if r)
             )
-        color, height = self.cell.observe()
+        obs = self._observation()
         self._actions += 1
         self._no_change = 0 if outcome.changed else self._no_change + 1
         value = reward(outcome, self.config.rewards, self.config.train.slide_rewards)
@@ -189,7 +214,13 @@ class GraspSlideEnv(gym.Env):
             self._no_change >= self.config.sim.no_change_limit or self._actions >= self._cap
         )
         info = self._info(outcome, steps=self.cell.physics_steps - steps_before)
-        return {"color": color, "height": height}, value, terminated, truncated, info
+        return obs, value, terminated, truncated, info
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        # Copies: the cell caches its heightmaps until physics moves, and a caller may keep
+        # or change the arrays it was given.
+        color, height = self.cell.observe()
+        return {"color": color.copy(), "height": height.copy()}
 
     def _info(self, outcome: Outcome, steps: int) -> dict[str, Any]:
         return {
@@ -211,7 +242,7 @@ class GraspSlideEnv(gym.Env):
     # Pictures.
 
     def render(self) -> np.ndarray:
-        """The perspective camera's view, (h, w, 3) uint8."""
+        """The overview camera's view (`render_frame`), (360, 480, 3) uint8."""
         return self.render_frame()
 
     def render_frame(self, width: int = 480, height: int = 360) -> np.ndarray:
