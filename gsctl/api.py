@@ -147,8 +147,8 @@ def evaluate(
     Args:
         policy: "learned", "heuristic" or "random".
         checkpoint: the learned policy's file (None: the shipped one).
-        densities: "min", "medium", "max", "complicated", "packed", or several; with
-            neither densities nor scenarios: "max".
+        densities: "min", "medium", "max", "complicated", "packed", "vpg-hard",
+            "vpg-random", or several; with neither densities nor scenarios: "max".
         scenarios: scenario TOML files, `episodes` episodes each.
         episodes: episodes per density (per file for scenarios), at least 1.
         seed: evaluation seed; episode i of a category always gets the same scene.

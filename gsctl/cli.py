@@ -40,7 +40,7 @@ from gsctl.actors import ray_session, usable_cpus
 from gsctl.agents.rules import describe_rules
 from gsctl.bench import bench_table, run_bench
 from gsctl.checkpoints import DEFAULT_CHECKPOINT, ship_checkpoint
-from gsctl.compare import VARIANTS, run_compare
+from gsctl.compare import VARIANTS, plan_compare, plan_table, run_compare
 from gsctl.config import (
     BACKBONES,
     CATEGORIES,
@@ -49,6 +49,7 @@ from gsctl.config import (
     METHODS,
     POLICIES,
     PRESETS,
+    VPG_CATEGORIES,
     checked_backbone,
     preset,
     training_config,
@@ -65,8 +66,10 @@ from gsctl.evaluation import (
     run_evaluation,
 )
 from gsctl.export import export_checkpoint
+from gsctl.pretrain import run_pretrain
 from gsctl.recording import EpisodeRecorder
 from gsctl.sim.scenario_check import check_scenario, render_scenario
+from gsctl.sim.shapes import write_decomposition
 from gsctl.tensorboard_log import TENSORBOARD_OFF, open_tensorboard
 from gsctl.training import (
     EpisodeReport,
@@ -78,6 +81,7 @@ from gsctl.training import (
     stored_preset,
 )
 from gsctl.visualize import CURVE_AXES, check_video_path, write_training_curve
+from gsctl.vpg import TABLE_HEADERS, import_cases, vpg_table
 
 app = typer.Typer(
     name="gsctl",
@@ -247,8 +251,28 @@ def train(
     no_depth: Annotated[
         bool, typer.Option("--no-depth", help="RGB trunk only, no DDD trunk (ablation).")
     ] = False,
+    slide_gain: Annotated[
+        bool,
+        typer.Option(
+            "--slide-gain",
+            help="A changing slide earns the rise of the network's best grasp value, "
+            "clipped to [0, 0.5], instead of 0.5 (the gs-gain variant).",
+        ),
+    ] = False,
+    demo_episodes: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help="Heuristic episodes put in the replay memory before training (gs-demo: 20).",
+        ),
+    ] = 0,
+    demo_updates: Annotated[
+        int | None,
+        typer.Option(min=0, help="Updates on those demonstrations before training (1000)."),
+    ] = None,
     pretrained: Annotated[
-        Path | None, typer.Option(help="Local ImageNet state dict file for the trunks.")
+        Path | None,
+        typer.Option(help="Trunk state dict for every trunk: ImageNet, or `gsctl pretrain`'s."),
     ] = None,
     double_q: Annotated[
         bool, typer.Option("--double-q", help="Target network for the bootstrap term.")
@@ -321,6 +345,9 @@ def train(
             packed_fraction=packed_fraction,
             lr=lr,
             slide_rewards=not no_slide_rewards,
+            slide_gain=slide_gain,
+            demo_episodes=demo_episodes,
+            demo_updates=demo_updates,
             depth=not no_depth,
             pretrained=str(pretrained) if pretrained is not None else "",
             double_q=double_q,
@@ -343,6 +370,7 @@ def train(
                 console.print(TENSORBOARD_OFF, highlight=False, soft_wrap=True)
             else:
                 trainer.views.append(view)
+            trainer.log = _log
             total = trainer.config.train.episodes
             console.print(
                 f"training {trainer.config.train.method} ({trainer.config.preset}, "
@@ -392,6 +420,7 @@ def _train_with_progress(trainer: Trainer, quiet: bool, address: str | None) -> 
         BarColumn(),
         MofNCompleteColumn(),
         TimeElapsedColumn(),
+        TimeRemainingColumn(),
         TextColumn("{task.description}"),
     )
     with Progress(*columns, console=console) as progress:
@@ -511,7 +540,7 @@ def eval_command(
         list[Path] | None, typer.Option(help="Scenario TOML file (repeatable).")
     ] = None,
     episodes: Annotated[
-        int, typer.Option(min=1, help="Episodes per density (per file for scenarios).")
+        int, typer.Option(min=1, help="Episodes per density (per file for scenarios and vpg-hard).")
     ] = 10,
     seed: SeedOption = 1000,
     out: OutOption = None,
@@ -588,6 +617,49 @@ def test_clutter(
         )
 
 
+@app.command("test-vpg")
+def test_vpg(
+    checkpoint: CheckpointOption = None,
+    episodes: Annotated[
+        int,
+        typer.Option(
+            min=1, help="Runs of each of the 11 hard cases (VPG: 10), and random clutters."
+        ),
+    ] = 10,
+    seed: SeedOption = 1000,
+    out: OutOption = None,
+    policy: PolicyOption = PolicyName.learned,
+    preset_name: PresetOption = PresetName.lite,
+    workers: WorkersOption = None,
+    learn: LearnOption = False,
+    rules: RulesOption = None,
+    device: DeviceOption = "auto",
+    address: AddressOption = None,
+    feed: FeedOption = None,
+    quiet: QuietOption = False,
+) -> None:
+    """VPG's Tables I and II: 30 random blocks and its 11 hard cases, beside VPG and SPOT."""
+    with user_errors():
+        jobs, categories = plan_evaluation(list(VPG_CATEGORIES), [], episodes, seed)
+        spec = policy_spec(
+            policy.value, checkpoint, preset_name.value, device, rules, learn, feed=feed
+        )
+        folder = out or Path("results") / f"test-vpg-{policy.value}-{_stamp()}"
+        with _episode_progress("test-vpg", len(jobs), quiet) as on_row:
+            summary = run_evaluation(
+                spec, jobs, categories, folder, _command_line(),
+                usable_cpus() if workers is None else workers, None, on_row, address,
+            )  # fmt: skip
+        heading = f"VPG's Tables I and II ({spec.kind}, rules {policy_rules(spec)})"
+        table = Table(title=heading, box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False)
+        for name in TABLE_HEADERS:
+            table.add_column(name, justify="right" if "%" in name else "left", no_wrap=True)
+        for row in vpg_table(summary, f"gsctl, {spec.kind}"):
+            table.add_row(*row)
+        console.print(table)
+        console.print(f"wrote {folder / 'episodes.csv'} and {folder / 'summary.csv'}")
+
+
 @app.command("rules")
 def rules_command() -> None:
     """List the evaluation rules, their default values and the named rule sets."""
@@ -619,8 +691,16 @@ def compare(
         typer.Option("--from", help="Existing run folder to reuse instead of training."),
     ] = None,
     pretrained: Annotated[
-        Path | None, typer.Option(help="ImageNet state dict for the pretrained side.")
+        Path | None,
+        typer.Option(help="Trunk weights (ImageNet or gsctl pretrain's), DenseNet-style trunk."),
     ] = None,
+    pretrained_resnet: Annotated[
+        Path | None,
+        typer.Option(help="Trunk weights of the ResNet-style trunk (resnet; else from scratch)."),
+    ] = None,
+    plan: Annotated[
+        bool, typer.Option("--plan", help="Print the runs it would train or reuse, and stop.")
+    ] = False,
     jobs: Annotated[int, typer.Option(min=1, help="Variants trained in parallel.")] = 1,
     no_eval: Annotated[
         bool, typer.Option("--no-eval", help="Compare the training curves only (no evaluation).")
@@ -635,6 +715,20 @@ def compare(
         if rules is not None:
             config = config.with_overrides(eval={"rules": rules})
         folder = out or Path("results") / f"compare-{_stamp()}"
+        if plan:
+            learned = plan_compare(
+                variants,
+                config,
+                episodes,
+                seed,
+                folder,
+                list(from_runs or []),
+                str(pretrained) if pretrained else "",
+                _log,
+                str(pretrained_resnet) if pretrained_resnet else "",
+            )
+            console.print(plan_table(learned, config, folder))
+            return
         table = run_compare(
             variants,
             config,
@@ -648,6 +742,7 @@ def compare(
             log=_log,
             evaluate_variants=not no_eval,
             address=address,
+            pretrained_resnet=str(pretrained_resnet) if pretrained_resnet else "",
         )
         console.print(table)
         console.print(f"wrote {folder}")
@@ -755,6 +850,44 @@ def ship(
         console.print(f"wrote {out} and {card}")
 
 
+@app.command()
+def pretrain(
+    backbone: Annotated[str, typer.Option(help="Trunk to pretrain: dense_lite or res_lite.")],
+    out: Annotated[Path, typer.Option(help="State-dict file to write; its card is FILE.json.")],
+    preset_name: Annotated[
+        PresetName, typer.Option("--preset", help="Preset: heightmap grid and trunk width.")
+    ] = PresetName.lite,
+    samples: Annotated[int, typer.Option(min=1, help="Training samples to render.")] = 6000,
+    heldout: Annotated[int, typer.Option(min=1, help="Held-out samples to render.")] = 1000,
+    epochs: Annotated[int, typer.Option(min=1, help="Passes over the training samples.")] = 12,
+    seed: Annotated[int, typer.Option(help="Seed of the data and the training.")] = 0,
+    data: Annotated[
+        Path | None,
+        typer.Option(help="Rendered samples (.npz): read when present, else written there."),
+    ] = None,
+    threads: Annotated[int | None, typer.Option(min=1, help="CPU threads for torch.")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing FILE.")] = False,
+) -> None:
+    """Pretrain a CPU trunk on rendered heightmaps; the file loads with --pretrained."""
+    if threads is not None:
+        torch.set_num_threads(threads)
+    with user_errors():
+        card = run_pretrain(
+            backbone,
+            out,
+            preset_name.value,
+            samples=samples,
+            heldout=heldout,
+            epochs=epochs,
+            seed=seed,
+            force=force,
+            data=data,
+            command=_command_line(),
+            log=_log,
+        )
+        console.print(f"wrote {out} and {card}")
+
+
 # ------------------------------------------------------------------------- scenarios
 
 
@@ -782,3 +915,20 @@ def scenario_show(
         config = preset(preset_name.value)
         render_scenario(file, out, config.workspace, config.sim)
         console.print(f"wrote {out}")
+
+
+@scenario_app.command("import-vpg")
+def scenario_import_vpg(
+    cases: Annotated[list[Path], typer.Argument(help="VPG test-case files (test-10-obj-NN.txt).")],
+    out: Annotated[Path, typer.Option(help="Folder for the scenario files and the meshes.")],
+    meshes: Annotated[
+        Path | None,
+        typer.Option(help="Folder of VPG's meshes (default: blocks/ beside the cases' folder)."),
+    ] = None,
+) -> None:
+    """Convert VPG's simulation test cases into scenario files, with their meshes."""
+    with user_errors():
+        for case in import_cases(cases, out, meshes, decompose=write_decomposition):
+            for note in case.notes:
+                console.print(f"note: {note}", highlight=False, soft_wrap=True)
+            console.print(f"wrote {out / case.name}.toml ({len(case.objects)} objects)")

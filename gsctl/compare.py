@@ -1,24 +1,32 @@
 """`gsctl compare`: train variants of G&S side by side and evaluate them on one protocol.
 
-Variants (the paper's section 4 comparisons and two non-learning floors):
+Variants (the paper's section 4 comparisons, two beyond it, and two non-learning floors),
+one `REGISTRY` entry each:
     gs                the paper's G&S: the preset with the DenseNet-style trunk of its size
                       (densenet121 for paper, dense_lite for lite and smoke, although lite
-                      trains res_lite by default); every ablation below starts from gs;
+                      trains res_lite by default); every variant below changes one thing;
     baseline          train.method = "baseline" (supervised binary classification, Fig. 12);
     resnet            gs with the ResNet-style trunk (resnet101 for paper, res_lite for lite
                       and smoke; Fig. 13);
     no-slide-rewards  slides that change the scene earn nothing (Fig. 14);
     no-pretrained     G&S from scratch, against a gs trained from --pretrained PATH (Fig. 15);
     no-depth          RGB trunk only, no DDD trunk (Fig. 15);
+    gs-gain           train.slide_gain: a changing slide earns the rise of the network's best
+                      grasp value, clipped to [0, 0.5], not a fixed 0.5 (beyond the paper);
+    gs-demo           train.demo_episodes = DEMO_EPISODES: the replay memory starts with the
+                      heuristic's episodes, trained on first (beyond the paper);
     heuristic, random the non-learning floors (no training).
 
 Every learned variant trains with the same preset, seed, object count and episode budget,
 in OUT/runs/<variant> (rerunning the same compare continues unfinished runs), unless a
 `--from RUN_DIR` provides it; a run folder is matched to a variant by its config.json.
-ImageNet weights (`pretrained`) go to the variants that keep gs's trunk and both
-trunks, as in the paper: gs, baseline, no-slide-rewards; resnet, no-depth and
-no-pretrained train from scratch (the paper's no-depth variant is trained from scratch, and
-the weights file fits gs's trunk only).
+`plan_compare` makes that plan (checks included) without training. Trunk weights go to
+the variants that keep both trunks, as in the paper: `pretrained` (for the DenseNet-style
+trunk) to gs, baseline, no-slide-rewards, gs-gain and gs-demo, and `pretrained_resnet`
+(for the ResNet-style trunk) to resnet, so that gs and resnet differ in the trunk family
+alone; without it resnet trains from scratch. no-depth and no-pretrained always do (the
+paper's no-depth variant is trained from scratch). Each file is loaded into a trunk of
+its variant before anything trains, so a file that does not fit stops the compare at once.
 
 Then every variant is evaluated greedily with test-clutter's protocol: the same episodes and
 scene seeds for all (gsctl.evaluation.plan_jobs over min, medium, max and the complicated
@@ -45,7 +53,7 @@ import contextlib
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -67,25 +75,68 @@ from gsctl.evaluation import (
     plan_jobs,
     write_results,
 )
+from gsctl.model.backbones import apply_state_dict, build_trunk, read_state_dict
 from gsctl.results import atomic_write_text, read_csv, write_csv
 from gsctl.scenarios import complicated_scenarios
 from gsctl.training import RUNNING_WINDOW, Trainer, TrainingInterrupted
 from gsctl.visualize import line_plot, moving_average, write_png
 
-VARIANTS: tuple[str, ...] = (
-    "gs",
-    "baseline",
-    "resnet",
-    "no-slide-rewards",
-    "no-pretrained",
-    "no-depth",
-    "heuristic",
-    "random",
-)
+DEMO_EPISODES = 20
+"""Demonstration episodes of gs-demo: some 300 to 400 heuristic transitions of 10-object
+clutter (under a fifth of lite's replay memory), 3 % of lite's 600 training episodes; with
+`train.demo_updates` (1000) each is trained on eight to ten times before the first episode."""
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One registry entry: what a variant changes of gs."""
+
+    summary: str
+    """What it is, in one line."""
+    trunk: str = "dense"
+    """Trunk family: 'dense' (DENSENET_TRUNKS), 'res' (RESNET_TRUNKS), or '' for a floor
+    (the preset's configuration, never trained)."""
+    weights: str = "dense"
+    """Trunk weights it starts from: 'dense' (`pretrained`), 'res' (`pretrained_resnet`),
+    or '' (always from scratch)."""
+    train: tuple[tuple[str, Any], ...] = field(default=())
+    """TrainConfig fields it sets, (name, value) pairs."""
+    model: tuple[tuple[str, Any], ...] = field(default=())
+    """ModelConfig fields it sets beyond the trunk, (name, value) pairs."""
+
+
+REGISTRY: dict[str, Variant] = {
+    "gs": Variant("G&S with the DenseNet-style trunk of the preset's size"),
+    "baseline": Variant("the supervised baseline (Fig. 12)", train=(("method", "baseline"),)),
+    "resnet": Variant("G&S with the ResNet-style trunk (Fig. 13)", trunk="res", weights="res"),
+    "no-slide-rewards": Variant(
+        "slides that change the scene earn nothing (Fig. 14)", train=(("slide_rewards", False),)
+    ),
+    "no-pretrained": Variant("G&S from scratch (Fig. 15)", weights=""),
+    "no-depth": Variant(
+        "RGB trunk only, no DDD trunk, from scratch (Fig. 15)",
+        weights="",
+        model=(("depth", False),),
+    ),
+    "gs-gain": Variant(
+        "a changing slide earns the rise of the best grasp value, in [0, 0.5]",
+        train=(("slide_gain", True),),
+    ),
+    "gs-demo": Variant(
+        f"replay starts with {DEMO_EPISODES} heuristic episodes, trained on first",
+        train=(("demo_episodes", DEMO_EPISODES),),
+    ),
+    "heuristic": Variant("the hand-written heuristic (never trained)", trunk="", weights=""),
+    "random": Variant("uniformly random actions (never trained)", trunk="", weights=""),
+}
 """Every variant `gsctl compare` knows, in report order."""
-FLOORS: tuple[str, ...] = ("heuristic", "random")
+VARIANTS: tuple[str, ...] = tuple(REGISTRY)
+"""Every variant name, in report order."""
+FLOORS: tuple[str, ...] = tuple(name for name, v in REGISTRY.items() if not v.trunk)
 """Variants that do not learn: evaluated with the preset's configuration, never trained."""
-PRETRAINED_VARIANTS: tuple[str, ...] = ("gs", "baseline", "no-slide-rewards")
+PRETRAINED_VARIANTS: tuple[str, ...] = tuple(
+    name for name, v in REGISTRY.items() if v.weights == "dense"
+)
 """Learned variants that start from `pretrained` when it is given."""
 DENSENET_TRUNKS: dict[str, str] = {
     "densenet121": "densenet121",
@@ -105,6 +156,7 @@ NOTED_DIFFERENCES: tuple[tuple[str, str], ...] = (
     ("train", "seed"),
     ("train", "objects"),
     ("train", "episodes"),
+    ("train", "demo_episodes"),
     ("rewards", "lost_fails"),
 )
 """(section, field) of a --from run's config that the log notes when it differs."""
@@ -160,22 +212,27 @@ class Learned:
     """Given by --from (never trained or resumed here)."""
 
 
-def _signature(config: Config) -> tuple[str, str, bool, bool, bool]:
-    """What tells the variants apart: method, backbone, slide rewards, depth, pretrained."""
+def _signature(config: Config) -> tuple[str, str, bool, bool, bool, bool, bool]:
+    """What tells the variants apart: method, backbone, slide rewards, depth, pretrained,
+    slide gain, demonstrations."""
     return (
         config.train.method,
         config.model.backbone,
         config.train.slide_rewards,
         config.model.depth,
         bool(config.train.pretrained),
+        config.train.slide_gain,
+        config.train.demo_episodes > 0,
     )
 
 
-def _describe(config: Config) -> str:
-    method, backbone, slide_rewards, depth, pretrained = _signature(config)
+def describe(config: Config) -> str:
+    """A run configuration's variant fields, in words (logs, errors, `--plan`)."""
+    t = config.train
     return (
-        f"method {method}, backbone {backbone}, slide_rewards {slide_rewards}, "
-        f"depth {depth}, pretrained {'yes' if pretrained else 'no'}"
+        f"method {t.method}, backbone {config.model.backbone}, slide_rewards {t.slide_rewards}, "
+        f"depth {config.model.depth}, pretrained {'yes' if t.pretrained else 'no'}, "
+        f"slide_gain {t.slide_gain}, demo_episodes {t.demo_episodes}"
     )
 
 
@@ -210,38 +267,60 @@ def base_config(config: Config, episodes: int | None, seed: int) -> Config:
 
 
 def variant_config(
-    variant: str, config: Config, episodes: int | None, seed: int, pretrained: str = ""
+    variant: str,
+    config: Config,
+    episodes: int | None,
+    seed: int,
+    pretrained: str = "",
+    pretrained_resnet: str = "",
 ) -> Config:
-    """The configuration a variant trains (or, for the floors, is evaluated) with.
+    """The configuration a variant trains (or, for the floors, is evaluated) with: the
+    preset with the compare's seed and budget, the variant's trunk and its REGISTRY fields.
 
     Args:
         variant: one of VARIANTS.
         config: the preset.
         episodes: training budget (overrides train.episodes and epsilon_decay_episodes).
         seed: training seed.
-        pretrained: ImageNet state-dict file for PRETRAINED_VARIANTS, or empty.
+        pretrained: trunk state-dict file for the DenseNet-style trunk (PRETRAINED_VARIANTS),
+            or empty.
+        pretrained_resnet: trunk state-dict file for the ResNet-style trunk (resnet), or empty.
 
     Raises:
         CompareError: unknown variant, or a preset trunk outside the DenseNet / ResNet pairs.
     """
+    entry = REGISTRY.get(variant)
+    if entry is None:
+        raise CompareError(f"unknown variant {variant!r}; expected some of: {' '.join(VARIANTS)}")
     base = base_config(config, episodes, seed)
-    if variant in FLOORS:
+    if not entry.trunk:
         return base
-    trunks = RESNET_TRUNKS if variant == "resnet" else DENSENET_TRUNKS
+    trunks = RESNET_TRUNKS if entry.trunk == "res" else DENSENET_TRUNKS
     trunk = trunks.get(config.model.backbone)
     if trunk is None:
         raise CompareError(f"{variant}: no counterpart for backbone {config.model.backbone}")
-    train: dict[str, Any] = {"pretrained": pretrained if variant in PRETRAINED_VARIANTS else ""}
-    model: dict[str, Any] = {"backbone": trunk}
-    if variant == "baseline":
-        train["method"] = "baseline"
-    elif variant == "no-slide-rewards":
-        train["slide_rewards"] = False
-    elif variant == "no-depth":
-        model["depth"] = False
-    elif variant not in ("gs", "resnet", "no-pretrained"):
-        raise CompareError(f"unknown variant {variant!r}; expected some of: {' '.join(VARIANTS)}")
+    weights = {"dense": pretrained, "res": pretrained_resnet}.get(entry.weights, "")
+    train: dict[str, Any] = {"pretrained": weights, **dict(entry.train)}
+    model: dict[str, Any] = {"backbone": trunk, **dict(entry.model)}
     return base.with_overrides(train=train, model=model)
+
+
+def check_weights(wanted: Mapping[str, Config]) -> None:
+    """Load every variant's trunk weights file into a trunk of its own, as training will.
+
+    Raises:
+        PretrainedError: a file that cannot be read or does not fit (the message names the
+            file, the first missing or unexpected key, the variant and its trunk).
+    """
+    checked: set[tuple[str, str, int]] = set()
+    for variant, config in wanted.items():
+        path, model = config.train.pretrained, config.model
+        if not path or (path, model.backbone, model.width) in checked:
+            continue
+        trunk = build_trunk(model.backbone, model.width)
+        source = f"--pretrained {path} ({variant}: trunk {model.backbone}, width {model.width})"
+        apply_state_dict(trunk, read_state_dict(path), source)
+        checked.add((path, model.backbone, model.width))
 
 
 def read_run_config(run_dir: Path) -> Config:
@@ -294,7 +373,7 @@ def match_runs(
             asked = ", ".join(wanted) or "none"
             raise CompareError(
                 f"--from {run_dir}: matches no requested learned variant ({asked}); "
-                f"it was trained with {_describe(stored)}"
+                f"it was trained with {describe(stored)}"
             )
         variant = hits[0]
         if variant in matched:
@@ -356,6 +435,7 @@ def _train(
     total = config.train.episodes
     every = max(1, math.ceil(total / LOG_FRACTION))
     trainer = Trainer(config, run_dir, resume=resume, episodes=total if resume else None)
+    trainer.log = lambda line: report(f"  {variant}: {line}")
 
     def on_episode(progress: Any) -> None:
         done = progress.episode + 1
@@ -394,7 +474,7 @@ def train_variants(
             action = f"continuing ({done}/{item.config.train.episodes} episodes done)"
         else:
             action = "training"
-        log(f"{action} {item.variant} ({_describe(item.config)}) in {item.run_dir}")
+        log(f"{action} {item.variant} ({describe(item.config)}) in {item.run_dir}")
     if jobs <= 1 or len(to_train) <= 1:
         for item in to_train:
             _train(item.variant, item.config, item.run_dir, resume[item.variant], log)
@@ -539,59 +619,53 @@ def results_table(
     return table
 
 
-def run_compare(
-    variants: list[str],
+def plan_compare(
+    variants: Sequence[str],
     config: Config,
     episodes: int | None,
-    eval_episodes: int,
     seed: int,
     out: Path,
-    from_runs: list[Path],
+    from_runs: Sequence[Path],
     pretrained: str,
-    jobs: int,
     log: Callable[[str], None],
-    categories: Sequence[str] | None = None,
-    evaluate_variants: bool = True,
-    address: str | None = None,
-) -> Table:
-    """Train the learned variants, evaluate every variant, write the comparison files.
+    pretrained_resnet: str = "",
+) -> list[Learned]:
+    """The learned variants' runs of a compare, checked, without training anything.
 
     Args:
-        variants: names from VARIANTS.
+        variants: names from VARIANTS (the floors are left out of the plan).
         config: the preset.
         episodes: training budget per learned variant (None: the preset's).
-        eval_episodes: evaluation episodes per density (every complicated file runs at
-            least once).
-        seed: training seed; the evaluation uses config.eval.seed + seed.
-        out: output folder.
+        seed: training seed.
+        out: output folder (runs to train go to OUT/runs/<variant>).
         from_runs: existing run folders to use instead of training their variants.
-        pretrained: ImageNet state dict for PRETRAINED_VARIANTS ('' for none).
-        jobs: variants trained (and evaluation processes run) in parallel.
-        log: receives progress lines.
-        categories: evaluation categories (default gsctl.config.CATEGORIES).
-        evaluate_variants: False compares training only: no evaluation, no table.csv,
-            and the floors (which do not train) are left out.
-        address: the Ray cluster that trains and evaluates in parallel (None: a local
-            Ray instance, when `jobs` > 1).
+        pretrained: trunk weights for the DenseNet-style trunk ('' for none).
+        log: receives a line per reused run (and its differences) and notes.
+        pretrained_resnet: trunk weights for the ResNet-style trunk ('' for none).
 
     Returns:
-        A rich table, variant x category: success rate / grasp success (without
-        evaluation: the training.csv table).
+        One Learned per requested learned variant, in the order given.
 
     Raises:
-        CompareError: bad variants or --from folders (see `check_variants`, `match_runs`).
+        CompareError: bad variants, missing weights files or --from folders (see
+            `check_variants`, `match_runs`).
+        PretrainedError: a weights file that does not fit its variants' trunk.
     """
     names = check_variants(variants, pretrained)
-    rules = parse_rules(config.eval.rules, "--rules").spec
-    if not evaluate_variants and all(v in FLOORS for v in names):
-        raise CompareError("--no-eval compares training curves: name at least one learned variant")
-    if pretrained and not Path(pretrained).is_file():
-        raise CompareError(f"--pretrained: file not found: {pretrained}")
-    out = Path(out)
-    chosen = list(categories or CATEGORIES)
+    for option, path in (("--pretrained", pretrained), ("--pretrained-resnet", pretrained_resnet)):
+        if path and not Path(path).is_file():
+            raise CompareError(f"{option}: file not found: {path}")
+    if pretrained and "resnet" in names and not pretrained_resnet:
+        log(
+            "note: resnet trains from scratch, gs from --pretrained; add "
+            "--pretrained-resnet FILE to compare the trunk families alone"
+        )
     wanted = {
-        v: variant_config(v, config, episodes, seed, pretrained) for v in names if v not in FLOORS
+        v: variant_config(v, config, episodes, seed, pretrained, pretrained_resnet)
+        for v in names
+        if v not in FLOORS
     }
+    check_weights(wanted)
     given = match_runs(from_runs, wanted, config.preset)
     learned: list[Learned] = []
     for variant, variant_cfg in wanted.items():
@@ -608,7 +682,103 @@ def run_compare(
             if differ:
                 log(f"  note: that run differs from this compare in {', '.join(differ)}")
         else:
-            learned.append(Learned(variant, variant_cfg, out / "runs" / variant, reused=False))
+            learned.append(Learned(variant, variant_cfg, Path(out) / "runs" / variant, False))
+    return learned
+
+
+def plan_table(learned: Sequence[Learned], config: Config, out: Path) -> Table:
+    """The plan of a compare: one row per learned variant (what it changes, its budget,
+    its weights file's name and where it trains), and whether it is trained, continued or
+    reused.
+
+    Raises:
+        CompareError: a run folder that holds another configuration (`_check_existing`).
+    """
+    table = Table(title=f"compare plan ({config.preset}, output folder {out})")
+    for name in ("variant", "action", "episodes", "seed", "objects", "backbone", "changes",
+                 "pretrained", "run"):  # fmt: skip
+        # The folder may fold; a file name cut short would not say which file.
+        table.add_column(name, no_wrap=name != "run", overflow="fold")
+    preset_train, preset_model = config.to_dict()["train"], config.to_dict()["model"]
+    for item in learned:
+        c = item.config
+        action = "reuse" if item.reused else ("continue" if _check_existing(item) else "train")
+        changes = [
+            f"{key}={value}"
+            for section, preset_values in (("train", preset_train), ("model", preset_model))
+            for key, value in c.to_dict()[section].items()
+            if key not in ("seed", "episodes", "epsilon_decay_episodes", "pretrained", "backbone")
+            and preset_values[key] != value
+        ]
+        table.add_row(
+            item.variant,
+            action,
+            str(c.train.episodes),
+            str(c.train.seed),
+            str(c.train.objects),
+            c.model.backbone,
+            ", ".join(changes) or "-",
+            Path(c.train.pretrained).name if c.train.pretrained else "-",
+            str(item.run_dir if item.reused else item.run_dir.relative_to(out)),
+        )
+    return table
+
+
+def run_compare(
+    variants: list[str],
+    config: Config,
+    episodes: int | None,
+    eval_episodes: int,
+    seed: int,
+    out: Path,
+    from_runs: list[Path],
+    pretrained: str,
+    jobs: int,
+    log: Callable[[str], None],
+    categories: Sequence[str] | None = None,
+    evaluate_variants: bool = True,
+    address: str | None = None,
+    pretrained_resnet: str = "",
+) -> Table:
+    """Train the learned variants, evaluate every variant, write the comparison files.
+
+    Args:
+        variants: names from VARIANTS.
+        config: the preset.
+        episodes: training budget per learned variant (None: the preset's).
+        eval_episodes: evaluation episodes per density (every complicated file runs at
+            least once).
+        seed: training seed; the evaluation uses config.eval.seed + seed.
+        out: output folder.
+        from_runs: existing run folders to use instead of training their variants.
+        pretrained: trunk weights for the DenseNet-style trunk of PRETRAINED_VARIANTS
+            ('' for none).
+        jobs: variants trained (and evaluation processes run) in parallel.
+        log: receives progress lines.
+        categories: evaluation categories (default gsctl.config.CATEGORIES).
+        evaluate_variants: False compares training only: no evaluation, no table.csv,
+            and the floors (which do not train) are left out.
+        address: the Ray cluster that trains and evaluates in parallel (None: a local
+            Ray instance, when `jobs` > 1).
+        pretrained_resnet: trunk weights for the ResNet-style trunk of resnet ('' for none).
+
+    Returns:
+        A rich table, variant x category: success rate / grasp success (without
+        evaluation: the training.csv table).
+
+    Raises:
+        CompareError: bad variants or --from folders (see `plan_compare`).
+        PretrainedError: a weights file that does not fit its variants' trunk.
+    """
+    names = check_variants(variants, pretrained)
+    rules = parse_rules(config.eval.rules, "--rules").spec
+    if not evaluate_variants and all(v in FLOORS for v in names):
+        raise CompareError("--no-eval compares training curves: name at least one learned variant")
+    out = Path(out)
+    chosen = list(categories or CATEGORIES)
+    learned = plan_compare(
+        names, config, episodes, seed, out, from_runs, pretrained, log, pretrained_resnet
+    )
     train_variants([item for item in learned if not item.reused], jobs, log, address)
 
     curves = write_curves(out, learned)
@@ -626,6 +796,7 @@ def run_compare(
         "feed": config.sim.feed,
         "categories": chosen if evaluate_variants else [],
         "pretrained": pretrained,
+        "pretrained_resnet": pretrained_resnet,
         "runs": {item.variant: str(item.run_dir) for item in learned},
         "reused": [item.variant for item in learned if item.reused],
     }

@@ -37,8 +37,43 @@ PACKED = "packed"
 COMPLICATED = "complicated"
 """Evaluation category of the hand-designed locking scenarios (scenarios/complicated/)."""
 
-EVAL_DENSITIES: tuple[str, ...] = (*DENSITIES, COMPLICATED, PACKED)
+VPG_HARD = "vpg-hard"
+"""Evaluation category of VPG's 11 hand-designed test cases (scenarios/vpg/, docs/vpg.md)."""
+
+VPG_RANDOM = "vpg-random"
+"""Evaluation category of VPG's random clutter: VPG_OBJECTS of its block meshes."""
+
+VPG_OBJECTS = 30
+"""Objects of a `vpg-random` clutter (VPG's Table I)."""
+
+
+@dataclass(frozen=True)
+class ScenarioSet:
+    """An evaluation category whose scenes are the scenario files of one folder."""
+
+    folder: str
+    """The folder under the repository's scenarios/."""
+    per_file: bool
+    """True: `--episodes N` runs every file N times; False: N episodes that cycle through
+    the files, every file at least once."""
+
+
+SCENARIO_SETS: dict[str, ScenarioSet] = {
+    COMPLICATED: ScenarioSet("complicated", per_file=False),
+    VPG_HARD: ScenarioSet("vpg", per_file=True),
+}
+"""The categories made of scenario files, by name."""
+
+EVAL_DENSITIES: tuple[str, ...] = (*DENSITIES, COMPLICATED, PACKED, VPG_HARD, VPG_RANDOM)
 """What `gsctl eval --density` accepts."""
+
+VPG_CATEGORIES: tuple[str, ...] = (VPG_RANDOM, VPG_HARD)
+"""The categories of VPG's Tables I and II, in that order (`gsctl test-vpg`)."""
+
+SETTLED_SCENES: tuple[str, ...] = (VPG_RANDOM,)
+"""Categories whose scene is what lies in the workspace once its drop has settled, as in
+VPG's protocol: an object the drop throws out before the first action is not one of the
+episode's `objects`. Elsewhere every object of the scene counts."""
 
 CATEGORIES: tuple[str, ...] = (*DENSITIES, COMPLICATED)
 """The categories of the paper's Table 1, in its order (`gsctl test-clutter`)."""
@@ -340,8 +375,19 @@ class TrainConfig:
     Replayed targets are always recomputed; False bootstraps on the learner's weights."""
     slide_rewards: bool = True
     """Slides that change the scene earn RewardConfig.slide_changed; False is the ablation."""
+    slide_gain: bool = False
+    """A slide that changes the scene earns what it raised the network's own best grasp
+    value, clip(max grasp Q(s') - max grasp Q(s), 0, RewardConfig.slide_changed), recomputed
+    at every update, instead of slide_changed (the gs-gain variant; a departure, off)."""
+    demo_episodes: int = 0
+    """Heuristic-policy episodes whose transitions fill the replay memory before the first
+    training episode (the gs-demo variant; a departure); 0: none."""
+    demo_updates: int = 1000
+    """Replay-only updates on those demonstrations before the first training episode
+    (only with demo_episodes above 0)."""
     pretrained: str = ""
-    """Local ImageNet state-dict file for the trunks; empty trains from scratch."""
+    """Local state-dict file for the trunks (ImageNet, or `gsctl pretrain`); empty: from
+    scratch."""
     init: str = ""
     """Checkpoint whose weights and episode counter warm-start a new run; empty: none."""
     checkpoint_every: int = 50
@@ -630,6 +676,9 @@ def training_config(
     packed_fraction: float | None = None,
     lr: float | None = None,
     slide_rewards: bool = True,
+    slide_gain: bool = False,
+    demo_episodes: int = 0,
+    demo_updates: int | None = None,
     depth: bool = True,
     pretrained: str = "",
     double_q: bool = False,
@@ -686,6 +735,21 @@ def training_config(
         train["lr"] = lr
     if not slide_rewards:
         train["slide_rewards"] = False
+    if slide_gain:
+        if method != "gs" or not slide_rewards:
+            raise ConfigError(
+                "--slide-gain: a reward of G&S's changing slides (not with --method baseline "
+                "or --no-slide-rewards)"
+            )
+        train["slide_gain"] = True
+    if demo_episodes < 0:
+        raise ConfigError(f"--demo-episodes: expected 0 (none) or more, got {demo_episodes}")
+    if demo_episodes:
+        train["demo_episodes"] = demo_episodes
+    if demo_updates is not None:
+        if demo_updates < 0:
+            raise ConfigError(f"--demo-updates: expected 0 or more, got {demo_updates}")
+        train["demo_updates"] = demo_updates
     if double_q:
         train["double_q"] = True
     if pretrained:

@@ -41,6 +41,9 @@ from gsctl.config import (
     EVAL_DENSITIES,
     PACKED,
     POLICIES,
+    SCENARIO_SETS,
+    SETTLED_SCENES,
+    VPG_RANDOM,
     Config,
     preset,
     with_feed,
@@ -49,8 +52,9 @@ from gsctl.errors import GsctlError
 from gsctl.model.qnet import QNetwork
 from gsctl.results import write_csv, write_run_json
 from gsctl.rollout import EpisodeHook, Step, episode_metrics, episode_seed, run_episode
-from gsctl.scenarios import complicated_scenarios, load_scenario
+from gsctl.scenarios import load_scenario, scenario_set_files, vpg_meshes
 from gsctl.sim.env import GraspSlideEnv
+from gsctl.sim.shape_geometry import MESH, ObjectSpec, object_size
 
 EPISODE_COLUMNS: tuple[str, ...] = (
     "category",
@@ -106,9 +110,9 @@ class EpisodeJob:
     """One evaluation episode to run."""
 
     category: str
-    """Density name, 'complicated', or 'scenario'."""
+    """Density name, a scenario set ('complicated', 'vpg-hard'), 'vpg-random' or 'scenario'."""
     scenario: str
-    """Scenario file path, empty for random clutter."""
+    """Scenario file path, empty for random scenes."""
     episode: int
     """Episode index within the category."""
     seed: int
@@ -163,23 +167,35 @@ def plan_jobs(
     episodes: int,
     seed: int,
     complicated_files: Sequence[Path] | None = None,
+    set_files: Mapping[str, Sequence[Path]] | None = None,
 ) -> list[EpisodeJob]:
     """The episodes of an evaluation, in a fixed order.
 
-    Random densities get `episodes` episodes each; `complicated` cycles through
-    its files for max(episodes, number of files) episodes so every file runs at
-    least once; each `--scenario` file gets `episodes` episodes.
+    Random densities (and `vpg-random`) get `episodes` episodes each. A scenario-set
+    category (gsctl.config.SCENARIO_SETS) runs its files: `complicated` cycles through
+    them for max(episodes, number of files) episodes so every file runs at least once;
+    `vpg-hard` runs every file `episodes` times, round after round through the files.
+    Each `--scenario` file gets `episodes` episodes.
+
+    Args:
+        set_files: the files of each scenario-set category in `densities`;
+            `complicated_files` stands for `set_files["complicated"]`.
     """
+    files_of = dict(set_files or {})
+    if complicated_files is not None:
+        files_of.setdefault(COMPLICATED, list(complicated_files))
     jobs: list[EpisodeJob] = []
     for density in densities:
-        if density == COMPLICATED:
-            files = list(complicated_files or [])
+        if density in SCENARIO_SETS:
+            files = list(files_of.get(density) or [])
             if not files:
-                raise EvaluationError("--density complicated: no scenario files found")
-            for i in range(max(episodes, len(files))):
+                raise EvaluationError(f"--density {density}: no scenario files found")
+            per_file = SCENARIO_SETS[density].per_file
+            count = episodes * len(files) if per_file else max(episodes, len(files))
+            for i in range(count):
                 path = files[i % len(files)]
-                jobs.append(EpisodeJob(COMPLICATED, str(path), i, episode_seed(seed, density, i)))
-        elif density in DENSITIES or density == PACKED:
+                jobs.append(EpisodeJob(density, str(path), i, episode_seed(seed, density, i)))
+        elif density in DENSITIES or density in (PACKED, VPG_RANDOM):
             for i in range(episodes):
                 jobs.append(EpisodeJob(density, "", i, episode_seed(seed, density, i)))
         else:
@@ -199,22 +215,27 @@ def plan_evaluation(
 ) -> tuple[list[EpisodeJob], list[str]]:
     """The episodes and summary categories of an evaluation of densities and files.
 
-    Every scenario file (given, or of the `complicated` category) is validated first, so a
-    bad file stops the evaluation before any episode runs.
+    Every scenario file (given, or of a scenario-set category such as `complicated`) and
+    every mesh of `vpg-random` is validated first, so a bad file stops the evaluation
+    before any episode runs.
 
     Returns:
         The jobs (`plan_jobs`) and the categories of the summary, in order.
 
     Raises:
-        ScenarioError: a scenario file that does not load.
+        ScenarioError: a scenario file or mesh that does not load.
         EvaluationError: an unknown density.
     """
     for path in scenarios:
         load_scenario(path)
-    complicated = complicated_scenarios() if COMPLICATED in densities else []
-    for path in complicated:
-        load_scenario(path)
-    jobs = plan_jobs(densities, scenarios, episodes, seed, complicated)
+    set_files = {d: scenario_set_files(d) for d in densities if d in SCENARIO_SETS}
+    for files in set_files.values():
+        for path in files:
+            load_scenario(path)
+    if VPG_RANDOM in densities:
+        for mesh in vpg_meshes():
+            object_size(ObjectSpec(MESH, (0.0, 0.0, 0.0), mesh=str(mesh)))
+    jobs = plan_jobs(densities, scenarios, episodes, seed, set_files=set_files)
     return jobs, [*densities, *(["scenario"] if scenarios else [])]
 
 
@@ -389,12 +410,13 @@ def evaluate_episode(
     """Run one greedy episode of `job` and return its episodes.csv row."""
     rng = np.random.default_rng(job.seed)
     result = run_episode(env, policy, job.seed, reset_options(job), rng, hooks)
+    objects = result.settled if job.category in SETTLED_SCENES else result.objects
     return {
         "category": job.category,
         "scenario": Path(job.scenario).stem if job.scenario else "",
         "episode": job.episode,
         "seed": job.seed,
-        **episode_metrics(result.objects, result.outcomes),
+        **episode_metrics(objects, result.outcomes),
         "removed": result.removed,
         "policy": policy_name,
         "end": result.end,

@@ -60,7 +60,8 @@ def make_env(
         preset: configuration preset, one of gsctl.config.PRESETS (default "lite").
         density: scene of every reset given no options: one of EVAL_DENSITIES ("min",
             "medium", "max": random clutter of 6-10, 15-20, 25-30 objects; "complicated": a
-            random file of scenarios/complicated/; "packed": a packed grid).
+            random file of scenarios/complicated/; "packed": a packed grid; "vpg-hard": a
+            random one of VPG's test cases; "vpg-random": 30 of VPG's blocks, docs/vpg.md).
         objects: instead, random clutter of this many objects.
         scenario: instead, this scenario TOML file.
         seed: seed of the resets given no seed.

@@ -122,6 +122,8 @@ class EpisodeResult:
     """Objects removed from the scene over the episode (placed or lost)."""
     wall_s: float
     """Wall-clock seconds, reset included."""
+    settled: int = 0
+    """Objects in the workspace when the first action starts (the drop has settled)."""
 
 
 def run_episode(
@@ -145,6 +147,7 @@ def run_episode(
     start = time.perf_counter()
     obs, info = env.reset(seed=seed, options=dict(options))
     objects = int(info["objects"])
+    settled = int(info.get("objects_left", objects))
     policy.start_episode()
     for hook in hooks:
         hook.on_reset(env, policy, obs, info)
@@ -179,6 +182,7 @@ def run_episode(
         end="cleared" if terminated else "cut off",
         removed=int(info.get("objects_removed", 0)),
         wall_s=time.perf_counter() - start,
+        settled=settled,
     )
 
 

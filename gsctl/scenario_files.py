@@ -11,6 +11,11 @@ lowest point's height above the belt, default 0):
     position = [0.00, -0.05]
     yaw = 90.0
     color = [0.9, 0.2, 0.2]
+    [[objects]]
+    shape = "mesh"
+    mesh = "blocks/1.obj"          # relative to the scenario file
+    position = [0.05, 0.08, 0.0]
+    roll = -90.0                   # about x, then pitch about y, then yaw about z
 
 `load_scenario` checks a file statically (no physics, no PyBullet); errors are
 `ScenarioError`s naming the file and the object; objects are numbered from 1 in
@@ -28,16 +33,19 @@ from typing import Any
 
 import numpy as np
 
-from gsctl.config import WorkspaceConfig
+from gsctl.config import COMPLICATED, SCENARIO_SETS, WorkspaceConfig
 from gsctl.errors import GsctlError
-from gsctl.sim.shape_geometry import SHAPE_NAMES, SHAPES, ObjectSpec, footprint_corners
+from gsctl.sim.mesh_geometry import MeshError, load_mesh
+from gsctl.sim.shape_geometry import MESH, SHAPE_NAMES, SHAPES, ObjectSpec, object_corners
 
 TOP_KEYS = ("name", "description", "objects")
 """Keys allowed at the top level of a scenario file."""
-OBJECT_KEYS = ("shape", "position", "yaw", "color")
-"""Keys allowed in an [[objects]] table."""
+OBJECT_KEYS = ("shape", "position", "yaw", "color", "roll", "pitch", "mesh")
+"""Keys allowed in an [[objects]] table (`mesh` only, and always, with shape "mesh")."""
 MAX_ABS_YAW = 360.0
-"""Largest accepted |yaw|, degrees."""
+"""Largest accepted |yaw|, |roll| and |pitch|, degrees."""
+ANGLE_KEYS = ("roll", "pitch", "yaw")
+"""The orientation keys, degrees: about x, then y, then z (fixed axes)."""
 
 
 class ScenarioError(GsctlError):
@@ -77,17 +85,20 @@ def _parse_object(where: str, index: int, table: Any, ws: WorkspaceConfig) -> Ob
         raise ScenarioError(
             f"{object_label(where, index, None)}: 'shape' must be a string, got {shape!r}"
         )
-    if shape not in SHAPES:
+    if shape not in SHAPES and shape != MESH:
         raise ScenarioError(
             f"{object_label(where, index, shape)}: unknown shape {shape!r}; "
-            f"expected one of {', '.join(SHAPE_NAMES)}"
+            f"expected one of {', '.join(SHAPE_NAMES)} or {MESH}"
         )
-    label = object_label(where, index, shape)
+    mesh = table.get("mesh")
+    kind = f"{MESH} {mesh}" if shape == MESH and isinstance(mesh, str) else shape
+    label = object_label(where, index, kind)
     unknown = sorted(set(table) - set(OBJECT_KEYS))
     if unknown:
         raise ScenarioError(
             f"{label}: unknown key(s) {', '.join(unknown)}; expected {', '.join(OBJECT_KEYS)}"
         )
+    mesh_path = _mesh_path(where, label, shape, table)
     if "position" not in table:
         raise ScenarioError(f"{label}: missing required key 'position' ([x, y] or [x, y, z])")
     position = table["position"]
@@ -103,11 +114,12 @@ def _parse_object(where: str, index: int, table: Any, ws: WorkspaceConfig) -> Ob
     z = float(position[2]) if len(position) == 3 else 0.0
     if z < 0.0:
         raise ScenarioError(f"{label}: position z = {z} m is below the belt (must be >= 0)")
-    yaw = table.get("yaw", 0.0)
-    if not _is_number(yaw) or abs(yaw) > MAX_ABS_YAW:
-        raise ScenarioError(
-            f"{label}: 'yaw' must be a number of degrees in [-360, 360], got {yaw!r}"
-        )
+    angles = {key: table.get(key, 0.0) for key in ANGLE_KEYS}
+    for key, value in angles.items():
+        if not _is_number(value) or abs(value) > MAX_ABS_YAW:
+            raise ScenarioError(
+                f"{label}: '{key}' must be a number of degrees in [-360, 360], got {value!r}"
+            )
     color = table.get("color")
     if color is not None and (
         not isinstance(color, list)
@@ -117,7 +129,19 @@ def _parse_object(where: str, index: int, table: Any, ws: WorkspaceConfig) -> Ob
         raise ScenarioError(
             f"{label}: 'color' must be [r, g, b] with values in 0..1, got {color!r}"
         )
-    corners = footprint_corners(shape, x, y, float(yaw))
+    spec = ObjectSpec(
+        shape=shape,
+        position=(x, y, z),
+        yaw=float(angles["yaw"]),
+        color=None if color is None else (float(color[0]), float(color[1]), float(color[2])),
+        roll=float(angles["roll"]),
+        pitch=float(angles["pitch"]),
+        mesh=mesh_path,
+    )
+    try:
+        corners = object_corners(spec, x, y)
+    except MeshError as error:
+        raise ScenarioError(f"{label}: {error}") from None
     reach = np.abs(corners).max(axis=0)
     for axis, extent in zip("xy", reach, strict=True):
         if extent > ws.half + 1e-9:
@@ -125,12 +149,27 @@ def _parse_object(where: str, index: int, table: Any, ws: WorkspaceConfig) -> Ob
                 f"{label}: footprint reaches |{axis}| = {extent:.3f} m, outside the workspace "
                 f"(|x|, |y| <= {ws.half:.3f} m)"
             )
-    return ObjectSpec(
-        shape=shape,
-        position=(x, y, z),
-        yaw=float(yaw),
-        color=None if color is None else (float(color[0]), float(color[1]), float(color[2])),
-    )
+    return spec
+
+
+def _mesh_path(where: str, label: str, shape: str, table: dict[str, Any]) -> str:
+    """The checked mesh file of a mesh object (relative paths from the scenario's folder),
+    or "" for a built-in shape."""
+    if shape != MESH:
+        if "mesh" in table:
+            raise ScenarioError(f"{label}: 'mesh' is only for shape = \"{MESH}\"")
+        return ""
+    mesh = table.get("mesh")
+    if mesh is None:
+        raise ScenarioError(f"{label}: missing required key 'mesh' (the OBJ file of the object)")
+    if not isinstance(mesh, str) or not mesh.strip():
+        raise ScenarioError(f"{label}: 'mesh' must be a file name, got {mesh!r}")
+    path = (Path(where).parent / mesh).resolve()
+    try:
+        load_mesh(path)
+    except MeshError as error:
+        raise ScenarioError(f"{label}: {error}") from None
+    return str(path)
 
 
 def load_scenario(path: str | Path, ws: WorkspaceConfig | None = None) -> Scenario:
@@ -142,8 +181,9 @@ def load_scenario(path: str | Path, ws: WorkspaceConfig | None = None) -> Scenar
 
     Raises:
         ScenarioError: unreadable or not TOML, missing or unknown keys, no objects,
-            unknown shapes, ill-formed position / yaw / colour, footprint outside the
-            workspace. The message names the file and the object.
+            unknown shapes, ill-formed position / angles / colour, a mesh file that is
+            missing, not OBJ or without faces, footprint outside the workspace. The message
+            names the file and the object.
     """
     ws = ws or WorkspaceConfig()
     where = str(path)
@@ -188,7 +228,27 @@ def complicated_scenarios(root: Path | None = None) -> list[Path]:
     Raises:
         ScenarioError: the folder does not exist or holds no .toml file.
     """
-    folder = Path(root) if root is not None else _default_complicated_root()
+    return scenario_set_files(COMPLICATED, root)
+
+
+def scenario_set_files(category: str, root: Path | None = None) -> list[Path]:
+    """The scenario files of a scenario-set category (gsctl.config.SCENARIO_SETS), sorted
+    by name.
+
+    Args:
+        category: e.g. "complicated" or "vpg-hard".
+        root: folder of .toml files; default the category's folder under the repository's
+            scenarios/.
+
+    Raises:
+        ScenarioError: an unknown category, or the folder does not exist or holds no .toml
+            file.
+    """
+    if category not in SCENARIO_SETS:
+        raise ScenarioError(
+            f"unknown scenario set {category!r}; expected one of {', '.join(SCENARIO_SETS)}"
+        )
+    folder = Path(root) if root is not None else scenarios_root() / SCENARIO_SETS[category].folder
     if not folder.is_dir():
         raise ScenarioError(f"{folder}: no such scenario folder")
     files = sorted(folder.glob("*.toml"))
@@ -197,5 +257,6 @@ def complicated_scenarios(root: Path | None = None) -> list[Path]:
     return files
 
 
-def _default_complicated_root() -> Path:
-    return Path(__file__).resolve().parent.parent / "scenarios" / "complicated"
+def scenarios_root() -> Path:
+    """The repository's scenarios/ folder."""
+    return Path(__file__).resolve().parent.parent / "scenarios"

@@ -1,19 +1,31 @@
 """Scenes: scenario files, random clutter, packed grids and clutter densities.
 
 The scenario file format (`load_scenario`, `Scenario`, `ScenarioError`,
-`complicated_scenarios`) is gsctl.scenario_files', re-exported here. Checking a file's
-scene in the environment's own work cell and picturing it need PyBullet and live in
-gsctl.sim.scenario_check (`check_scenario`, `render_scenario`); nothing here needs it.
+`complicated_scenarios`, `scenario_set_files`) is gsctl.scenario_files', re-exported
+here. Checking a file's scene in the environment's own work cell and picturing it need
+PyBullet and live in gsctl.sim.scenario_check (`check_scenario`, `render_scenario`);
+nothing here needs it.
 """
 
 from __future__ import annotations
 
 import colorsys
+import dataclasses
+import functools
 import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
 
-from gsctl.config import DENSITIES, SimConfig, WorkspaceConfig
+from gsctl.config import (
+    DENSITIES,
+    SCENARIO_SETS,
+    VPG_OBJECTS,
+    VPG_RANDOM,
+    SimConfig,
+    WorkspaceConfig,
+)
 from gsctl.scenario_files import (
     MAX_ABS_YAW,
     OBJECT_KEYS,
@@ -23,8 +35,19 @@ from gsctl.scenario_files import (
     complicated_scenarios,
     load_scenario,
     object_label,
+    scenario_set_files,
+    scenarios_root,
 )
-from gsctl.sim.shape_geometry import SHAPE_NAMES, SHAPES, ObjectSpec, footprint_corners
+from gsctl.sim.mesh_geometry import DECOMPOSITION_SUFFIX, MeshError
+from gsctl.sim.shape_geometry import (
+    MESH,
+    SHAPE_NAMES,
+    SHAPES,
+    ObjectSpec,
+    footprint_corners,
+    object_corners,
+    object_size,
+)
 
 __all__ = [
     "MAX_ABS_YAW",
@@ -32,12 +55,16 @@ __all__ = [
     "TOP_KEYS",
     "Scenario",
     "ScenarioError",
+    "category_scene",
     "complicated_scenarios",
     "density_objects",
     "load_scenario",
     "object_label",
     "packed_layout",
     "random_clutter",
+    "scenario_set_files",
+    "vpg_clutter",
+    "vpg_meshes",
 ]
 
 DROP_CANDIDATES = 16
@@ -64,6 +91,23 @@ PACKED_CLEARANCE_M = 0.03
 """Least gap between the bounding circles of a free object and anything else, metres."""
 PACKED_TRIES = 64
 """Random placements tried for a grid, or for one free object, before giving up on it."""
+VPG_MESH_FOLDER = Path("vpg") / "blocks"
+"""VPG's block meshes, under the repository's scenarios/."""
+VPG_PALETTE: tuple[tuple[float, float, float], ...] = (
+    (0.3059, 0.4745, 0.6549),
+    (0.3490, 0.6314, 0.3098),
+    (0.6118, 0.4588, 0.3725),
+    (0.9490, 0.5569, 0.1686),
+    (0.9294, 0.7882, 0.2824),
+    (0.7294, 0.6902, 0.6745),
+    (1.0000, 0.3412, 0.3490),
+    (0.6902, 0.4784, 0.6314),
+    (0.4627, 0.7176, 0.6980),
+    (1.0000, 0.6157, 0.6549),
+)
+"""The ten colours VPG gives its objects in turn (RGB, 0..1), as its test cases hold them."""
+VPG_DROP_MARGIN_M = 0.1
+"""VPG drops its clutter over its workspace shrunk by this on every side, metres."""
 
 
 def _clutter_color(
@@ -75,6 +119,62 @@ def _clutter_color(
     value = rng.uniform(*CLUTTER_VALUE)
     r, g, b = colorsys.hsv_to_rgb(hue, saturation, value)
     return (round(r, 4), round(g, 4), round(b, 4))
+
+
+class _Pile:
+    """The objects of a random clutter dropped so far: footprints, bounding circles, tops.
+
+    Each new object drops from sim.drop_height, or sim.drop_spacing above the top of the
+    highest earlier object whose footprint it overlaps, so no two objects start
+    interpenetrating. Its footprint centre is the lowest-drop one of DROP_CANDIDATES
+    positions uniform in the central square of half side sim.clutter_region * ws.half
+    (and inside the workspace).
+    """
+
+    def __init__(self, ws: WorkspaceConfig, sim: SimConfig, region: float | None = None) -> None:
+        self.ws, self.sim = ws, sim
+        self.region = sim.clutter_region * ws.half if region is None else region
+        """Half side of the square the footprint centres are drawn in, metres."""
+        self.corners: list[np.ndarray] = []
+        self.circles: list[tuple[float, float, float]] = []
+        self.tops: list[float] = []
+
+    def drop(
+        self,
+        rng: np.random.Generator,
+        radius: float,
+        height: float,
+        corners_at: Callable[[float, float], np.ndarray],
+    ) -> tuple[float, float, float]:
+        """Footprint centre x, y and drop height z (metres) of the next object.
+
+        Args:
+            rng: draws the DROP_CANDIDATES positions (nothing else).
+            radius: the object's bounding-circle radius, metres.
+            height: its height, metres.
+            corners_at: its footprint corners (4, 2) centred at a given (x, y).
+        """
+        limit = max(0.0, min(self.region, self.ws.half - radius))
+        candidates = rng.uniform(-limit, limit, size=(DROP_CANDIDATES, 2))
+        circles = np.array(self.circles).reshape(-1, 3)
+        best: tuple[float, float, float, np.ndarray] | None = None
+        for cx, cy in candidates:
+            corners = corners_at(float(cx), float(cy))
+            reach = np.hypot(circles[:, 0] - cx, circles[:, 1] - cy) < circles[:, 2] + radius
+            z = self.sim.drop_height
+            for j in np.nonzero(reach)[0]:
+                if self.tops[j] + self.sim.drop_spacing > z and _rectangles_overlap(
+                    corners, self.corners[j]
+                ):
+                    z = self.tops[j] + self.sim.drop_spacing
+            if best is None or z < best[0]:
+                best = (z, float(cx), float(cy), corners)
+        assert best is not None  # DROP_CANDIDATES > 0
+        z, x, y, corners = best
+        self.corners.append(corners)
+        self.circles.append((x, y, radius))
+        self.tops.append(z + height)
+        return x, y, float(z)
 
 
 def random_clutter(
@@ -100,38 +200,91 @@ def random_clutter(
     """
     if n < 0:
         raise ScenarioError(f"random clutter: object count must be >= 0, got {n}")
-    region = sim.clutter_region * ws.half
+    pile = _Pile(ws, sim)
     first_hue = rng.random()
-    # Footprints, bounding circles (x, y, r) and tops of the objects placed so far.
-    corners_so_far: list[np.ndarray] = []
-    circles = np.zeros((n, 3))
-    tops = np.zeros(n)
     specs = []
     for k in range(n):
         shape = SHAPE_NAMES[int(rng.integers(len(SHAPE_NAMES)))]
         yaw = float(rng.uniform(0.0, 360.0))
         info = SHAPES[shape]
         radius = math.hypot(*info.footprint) / 2.0
-        limit = max(0.0, min(region, ws.half - radius))
-        candidates = rng.uniform(-limit, limit, size=(DROP_CANDIDATES, 2))
+        x, y, z = pile.drop(
+            rng, radius, info.height, functools.partial(footprint_corners, shape, yaw_deg=yaw)
+        )
         color = _clutter_color(first_hue, k, rng)
-        best: tuple[float, float, float, np.ndarray] | None = None
-        for cx, cy in candidates:
-            corners = footprint_corners(shape, float(cx), float(cy), yaw)
-            reach = np.hypot(circles[:k, 0] - cx, circles[:k, 1] - cy) < circles[:k, 2] + radius
-            z = sim.drop_height
-            for j in np.nonzero(reach)[0]:
-                if tops[j] + sim.drop_spacing > z and _rectangles_overlap(
-                    corners, corners_so_far[j]
-                ):
-                    z = tops[j] + sim.drop_spacing
-            if best is None or z < best[0]:
-                best = (z, float(cx), float(cy), corners)
-        z, x, y, corners = best
-        corners_so_far.append(corners)
-        circles[k] = (x, y, radius)
-        tops[k] = z + info.height
-        specs.append(ObjectSpec(shape=shape, position=(x, y, float(z)), yaw=yaw, color=color))
+        specs.append(ObjectSpec(shape=shape, position=(x, y, z), yaw=yaw, color=color))
+    return specs
+
+
+def vpg_meshes(folder: Path | None = None) -> list[Path]:
+    """VPG's block meshes, sorted by name (their decompositions left out).
+
+    Args:
+        folder: default the repository's scenarios/vpg/blocks/.
+
+    Raises:
+        ScenarioError: the folder does not exist or holds no mesh.
+    """
+    root = Path(folder) if folder is not None else scenarios_root() / VPG_MESH_FOLDER
+    if not root.is_dir():
+        raise ScenarioError(f"{root}: no such mesh folder")
+    meshes = sorted(
+        path for path in root.glob("*.obj") if not path.name.endswith(DECOMPOSITION_SUFFIX)
+    )
+    if not meshes:
+        raise ScenarioError(f"{root}: no .obj meshes")
+    return meshes
+
+
+def vpg_clutter(
+    rng: np.random.Generator,
+    ws: WorkspaceConfig,
+    sim: SimConfig,
+    n: int = VPG_OBJECTS,
+    meshes: Sequence[Path] | None = None,
+) -> list[ObjectSpec]:
+    """VPG's random clutter: `n` of its block meshes dropped as a pile (`vpg-random`).
+
+    As VPG draws its clutter: each object a uniformly chosen mesh, each of its three
+    angles (here roll, pitch, yaw) uniform in [0, 360) degrees, colours cycling through
+    VPG's palette (VPG_PALETTE), footprint centres uniform over the workspace less
+    VPG_DROP_MARGIN_M on every side (VPG's drop area). The drop heights and the choice
+    among DROP_CANDIDATES positions follow `random_clutter`.
+
+    Args:
+        rng: the only source of randomness.
+        ws: the workspace.
+        sim: drop height, spacing and clutter region.
+        n: number of objects.
+        meshes: the mesh files (default `vpg_meshes()`).
+
+    Returns:
+        The specs, in drop order.
+
+    Raises:
+        ScenarioError: no meshes, or a mesh that cannot be used.
+    """
+    files = [str(path) for path in (meshes if meshes is not None else vpg_meshes())]
+    if not files:
+        raise ScenarioError("vpg clutter: no meshes")
+    pile = _Pile(ws, sim, region=max(0.0, ws.half - VPG_DROP_MARGIN_M))
+    specs = []
+    for k in range(n):
+        mesh = files[int(rng.integers(len(files)))]
+        roll, pitch, yaw = (float(a) for a in rng.uniform(0.0, 360.0, size=3))
+        color = VPG_PALETTE[k % len(VPG_PALETTE)]
+        spec = ObjectSpec(
+            shape=MESH, position=(0.0, 0.0, 0.0), yaw=yaw, color=color, roll=roll,
+            pitch=pitch, mesh=mesh,
+        )  # fmt: skip
+        try:
+            fx, fy, height = object_size(spec)
+        except MeshError as error:
+            raise ScenarioError(f"vpg clutter: {error}") from None
+        x, y, z = pile.drop(
+            rng, math.hypot(fx, fy) / 2.0, height, functools.partial(object_corners, spec)
+        )
+        specs.append(dataclasses.replace(spec, position=(x, y, z)))
     return specs
 
 
@@ -231,6 +384,27 @@ def _rectangles_overlap(a: np.ndarray, b: np.ndarray) -> bool:
     axes = np.concatenate([a[1:3] - a[0:2], b[1:3] - b[0:2]])
     pa, pb = a @ axes.T, b @ axes.T
     return bool(np.all((pa.max(axis=0) > pb.min(axis=0)) & (pb.max(axis=0) > pa.min(axis=0))))
+
+
+def category_scene(
+    rng: np.random.Generator, category: str, ws: WorkspaceConfig, sim: SimConfig
+) -> list[ObjectSpec]:
+    """A scene of a scenario-set category (SCENARIO_SETS: one of its files, drawn) or of
+    `vpg-random`.
+
+    Raises:
+        ScenarioError: another category, no files, or a file or mesh that cannot be used.
+    """
+    if category in SCENARIO_SETS:
+        files = scenario_set_files(category)
+        chosen = files[int(rng.integers(len(files)))]
+        return list(load_scenario(chosen, ws).objects)
+    if category == VPG_RANDOM:
+        return vpg_clutter(rng, ws, sim)
+    raise ScenarioError(
+        f"unknown scene category {category!r}; expected one of "
+        f"{', '.join([*SCENARIO_SETS, VPG_RANDOM])}"
+    )
 
 
 def density_objects(rng: np.random.Generator, density: str) -> int:

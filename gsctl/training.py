@@ -13,6 +13,21 @@ Resume restarts from latest.pt: the episode that was running when the process
 died is replayed from its start (its rows are dropped from the logs), so the
 logs continue without gaps or duplicates and the counters, epsilon, optimizer
 and RNG streams continue as if the run had never stopped.
+
+Demonstrations (`train.demo_episodes` > 0, the gs-demo variant; a departure from the
+paper, in the spirit of DQfD, Hester et al. 2018): before the first training episode
+the heuristic policy (gsctl.agents.heuristic, with the `guard` rule it is evaluated
+with) plays that many episodes of the run's training clutter, from seeds of their own
+(`DEMO_CATEGORY`); each episode's transitions, with the environment's own rewards,
+enter the replay memory at its largest priority, and `demo.csv` gets one row per
+episode. Then the learner makes `train.demo_updates` replay-only updates on them (its
+ordinary loss: DQfD's large-margin term is left out), and training proper starts with
+that memory and those weights. The demonstrations are not training episodes: they are
+not in episodes.csv or the episode budget, and their updates count in the iterations.
+The phase is checkpointed like the episodes (latest.pt and replay.pt at episode 0,
+after every demonstration and every `DEMO_SAVE_EVERY` updates, with its own counters
+in `progress["demo"]`), so a resume continues it where it stopped and never plays or
+trains on it twice.
 """
 
 from __future__ import annotations
@@ -42,7 +57,10 @@ from gsctl.actors import (
     usable_cpus,
 )
 from gsctl.agents.factory import build_learner
+from gsctl.agents.heuristic import HeuristicPolicy
 from gsctl.agents.policy import EpsilonGreedyPolicy, Policy
+from gsctl.agents.replay import Transition
+from gsctl.agents.rules import parse_rules
 from gsctl.checkpoints import (
     CheckpointError,
     checkpoint_config,
@@ -110,6 +128,30 @@ EPISODE_COLUMNS: tuple[str, ...] = (
 
 RUNNING_WINDOW = 50
 """Episodes averaged by the progress display's running success rates."""
+
+DEMO_CATEGORY = "demo"
+"""Category name that seeds the demonstration episodes (no training or evaluation scene)."""
+DEMO_RULES = "guard"
+"""The evaluation rules the demonstrating heuristic follows (its default in evaluation)."""
+DEMO_SAVE_EVERY = 100
+"""Demonstration updates between two checkpoints of the demonstration phase."""
+DEMO_COLUMNS: tuple[str, ...] = (
+    "demo_episode",
+    "seed",
+    "objects",
+    "placed",
+    "actions",
+    "grasps",
+    "grasp_successes",
+    "slides",
+    "slide_changes",
+    "success_rate",
+    "grasp_success",
+    "completed",
+    "reward_sum",
+    "wall_s",
+)
+"""demo.csv columns: one row per demonstration episode."""
 
 
 class TrainingError(GsctlError):
@@ -217,6 +259,11 @@ class Trainer(EpisodeHook):
         included (not saved)."""
         self.views: list[LogView] = []
         """Views of the logs (TensorBoard) shown every steps.csv and episodes.csv row."""
+        self.log: Callable[[str], None] = lambda line: None
+        """Receives a line per demonstration episode and per demonstration checkpoint."""
+        self.demo = {"episodes": 0, "updates": 0}
+        """Demonstration episodes played and demonstration updates made (see the module
+        docstring); saved in the checkpoints' progress."""
         if resume:
             self._restore()
         else:
@@ -276,6 +323,10 @@ class Trainer(EpisodeHook):
         self.rng.bit_generator.state = progress["rng"]
         torch.set_rng_state(progress["torch_rng"])
         self.history.extend(progress.get("history", []))
+        # A checkpoint without the counters was written before any demonstration phase.
+        train = self.config.train
+        done = {"episodes": train.demo_episodes, "updates": train.demo_updates}
+        self.demo = {k: int(v) for k, v in progress.get("demo", done).items()}
 
     def _warm_start(self, path: Path) -> None:
         data = load_checkpoint(path, map_location=str(self.device))
@@ -303,7 +354,9 @@ class Trainer(EpisodeHook):
         # A fresh stream per warm start keeps the run reproducible from (seed, checkpoint).
         self.rng = np.random.default_rng([self.config.train.seed, self.episode])
 
-    def _save(self) -> None:
+    def _save(self, numbered: bool = True) -> None:
+        """latest.pt and replay.pt, and (`numbered`, every checkpoint_every episodes) the
+        numbered weights."""
         progress = {
             "episode": self.episode,
             "iteration": int(self.learner.iteration),
@@ -312,6 +365,7 @@ class Trainer(EpisodeHook):
             "rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
             "history": list(self.history),
+            "demo": dict(self.demo),
         }
         learner_state = self.learner.state_dict()
         replay = learner_state.pop("replay", None)
@@ -323,7 +377,7 @@ class Trainer(EpisodeHook):
             save_torch({"episode": self.episode, "replay": replay}, self.ckpt_dir / "replay.pt")
         save_torch(payload, self.ckpt_dir / "latest.pt")
         every = self.config.train.checkpoint_every
-        if every > 0 and self.episode % every == 0:
+        if numbered and every > 0 and self.episode % every == 0:
             numbered = {k: v for k, v in payload.items() if k != "learner"}
             save_torch(numbered, self.ckpt_dir / f"episode_{self.episode:05d}.pt")
 
@@ -429,6 +483,8 @@ class Trainer(EpisodeHook):
             ClusterError: with actors, the Ray cluster cannot be reached.
         """
         try:
+            if self.demo_pending():
+                self._run_demos()
             if self.config.train.actors > 0:
                 self._run_with_actors(on_episode, address, stop)
             else:
@@ -441,6 +497,81 @@ class Trainer(EpisodeHook):
             for view in self.views:
                 view.close()
         return self.episode
+
+    def demo_pending(self) -> bool:
+        """Whether demonstration episodes or updates are still to come."""
+        train = self.config.train
+        return train.demo_episodes > 0 and (
+            self.demo["episodes"] < train.demo_episodes or self.demo["updates"] < train.demo_updates
+        )
+
+    def _run_demos(self) -> None:
+        """The demonstration phase (see the module docstring), from where it stopped."""
+        cfg = self.config
+        total, updates = cfg.train.demo_episodes, cfg.train.demo_updates
+        if not (self.ckpt_dir / "latest.pt").is_file():
+            self._save(numbered=False)  # a stop inside the first demonstration resumes too
+        if self.demo["episodes"] < total:
+            env = GraspSlideEnv(cfg, seed=cfg.train.seed)
+            policy = HeuristicPolicy(cfg, parse_rules(DEMO_RULES).build(cfg, candidates=True))
+
+            def keep(row: dict[str, str]) -> bool:
+                return int(row["demo_episode"]) < self.demo["episodes"]
+
+            try:
+                with CsvLog(self.run_dir / "demo.csv", DEMO_COLUMNS, keep) as log:
+                    while self.demo["episodes"] < total:
+                        self._demonstrate(env, policy, log)
+            finally:
+                env.close()
+        progress = self.episode / max(1, cfg.train.episodes)
+        losses: list[float] = []
+        clock = time.perf_counter()
+        while self.demo["updates"] < updates:
+            losses.append(float(self.learner.update(None, progress)))
+            self.demo["updates"] += 1
+            if self.demo["updates"] % DEMO_SAVE_EVERY == 0 or self.demo["updates"] == updates:
+                now = time.perf_counter()
+                self.wall_s += now - clock  # the run's wall clock counts the phase too
+                clock = now
+                with deferred_interrupts():
+                    self._save(numbered=False)
+                self.log(
+                    f"demonstration updates {self.demo['updates']}/{updates}: loss "
+                    f"{np.nanmean(losses):.4f} (since the last line)"
+                )
+                losses = []
+
+    def _demonstrate(self, env: GraspSlideEnv, policy: HeuristicPolicy, log: CsvLog) -> None:
+        """One demonstration episode into the replay memory, its demo.csv row, a checkpoint."""
+        cfg = self.config
+        index = self.demo["episodes"]
+        seed = episode_seed(cfg.train.seed, DEMO_CATEGORY, index)
+        collector = _Demonstrations(cfg)
+        rng = np.random.default_rng(seed)  # the heuristic draws nothing; the loop wants one
+        result = run_episode(
+            env, policy, seed, training_reset_options(cfg, seed), rng, hooks=(collector,)
+        )
+        metrics = episode_metrics(result.objects, result.outcomes)
+        row = {
+            "demo_episode": index,
+            "seed": seed,
+            **{k: metrics[k] for k in DEMO_COLUMNS if k in metrics},
+            "reward_sum": float(sum(t.reward for t in collector.transitions)),
+            "wall_s": result.wall_s,
+        }
+        self.wall_s += result.wall_s
+        with deferred_interrupts():
+            for transition in collector.transitions:
+                self.learner.replay.add(transition)  # the largest priority: replayed soon
+            log.write(row)
+            self.demo["episodes"] += 1
+            self._save(numbered=False)
+        self.log(
+            f"demonstration {index + 1}/{cfg.train.demo_episodes}: placed {row['placed']}/"
+            f"{row['objects']} in {row['actions']} actions ({len(self.learner.replay)} "
+            "transitions in replay)"
+        )
 
     def _run_sequential(
         self, on_episode: Callable[[EpisodeReport], None] | None, stop: Callable[[], bool] | None
@@ -545,6 +676,17 @@ class Trainer(EpisodeHook):
             running_success=float(np.mean(sr)) if sr else float("nan"),
             running_grasp=float(np.mean(gs)) if gs else float("nan"),
         )
+
+
+class _Demonstrations(EpisodeHook):
+    """Keeps every transition of a demonstration episode, with its real reward."""
+
+    def __init__(self, config: Config) -> None:
+        self.config = config
+        self.transitions: list[Transition] = []
+
+    def on_step(self, env: GraspSlideEnv, policy: Policy, step: Step) -> None:
+        self.transitions.append(PlayedStep.of(step, self.config.rewards).transition)
 
 
 @contextmanager

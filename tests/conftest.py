@@ -65,3 +65,26 @@ def write_checkpoint() -> Callable[..., Path]:
 def straight_lite() -> Config:
     """The lite preset with the straight-line planner: fast, deterministic cell motions."""
     return lite().with_overrides(sim={"planner": "straight"})
+
+
+@pytest.fixture(scope="session")
+def write_trunk() -> Callable[..., Path]:
+    """`write_trunk(path, backbone, width, seed=0, extra=None) -> path`: a trunk state-dict
+    file as `--pretrained` loads it (random weights of a fresh trunk, `extra` keys added)."""
+
+    def write(
+        path: Path, backbone: str, width: int, seed: int = 0, extra: dict | None = None
+    ) -> Path:
+        import torch
+
+        from gsctl.model.backbones import build_trunk
+
+        torch.manual_seed(seed)
+        trunk = build_trunk(backbone, width)
+        with torch.no_grad():
+            for parameter in trunk.parameters():
+                parameter.uniform_(-1.0, 1.0)
+        torch.save({**trunk.state_dict(), **(extra or {})}, path)
+        return path
+
+    return write

@@ -262,8 +262,10 @@ def _stop(signum, frame):
 def test_a_stop_during_the_save_lands_after_it(sig):
     # The row and the checkpoint that counts it are written together: a stop in between
     # is held until both are written, then acts as it would have (gsctl's CLI makes
-    # SIGTERM stop like Ctrl-C).
-    previous = signal.signal(signal.SIGTERM, _stop)
+    # SIGTERM stop like Ctrl-C). Both handlers are set here: a process started in the
+    # background may inherit SIGINT ignored.
+    signals = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.signal(s, _stop) for s in signals}
     written = []
     try:
         with pytest.raises(KeyboardInterrupt), deferred_interrupts():
@@ -271,7 +273,8 @@ def test_a_stop_during_the_save_lands_after_it(sig):
             time.sleep(0.05)  # handlers run between bytecodes: give this one its chance
             written.append("row and checkpoint")
     finally:
-        assert signal.getsignal(signal.SIGTERM) is _stop
-        signal.signal(signal.SIGTERM, previous)
+        restored = {s: signal.getsignal(s) for s in signals}
+        for s, handler in previous.items():
+            signal.signal(s, handler)
     assert written == ["row and checkpoint"]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert all(handler is _stop for handler in restored.values())

@@ -29,6 +29,24 @@ With actors the same pass is shared the other way round (`TrainConfig.actor_boot
 the actor's decision on s' already computed max_a Q(s', a), and `update(..., future=)`
 takes it as the new transition's bootstrap term instead of evaluating s' again, so each
 transition costs one full forward pass in all, as in the sequential loop.
+
+With `TrainConfig.slide_gain` (the gs-gain variant, after Xu et al. 2021; a departure
+from the paper) the reward of a slide that changed the scene is not the fixed
+`rewards.slide_changed` but what the slide did for grasping, as the network itself
+judges it now:
+    r = clip(max grasp Q(s') - max grasp Q(s), 0, rewards.slide_changed),
+each max over all R rotations and every pixel. It is computed here, in step 3, for the
+new transition and for every replayed one alike, with the current weights for both
+terms: the pass over s' that the bootstrap makes anyway gives max grasp Q(s') (one more
+pass only where the bootstrap needs none: a terminal s', or an actor's known future),
+and a pass of the grasp FCN alone over s (a third of a full pass) gives max grasp Q(s).
+Taking the second term from the decision's maps of s instead would mix weights one
+update apart into a difference of two values. The memory keeps the environment's
+reward; a stored slide is judged again at every replay, so its reward follows the
+network as it learns. Slides that changed nothing, or lost an object, keep their
+stored reward (0), and grasps are untouched. The clip keeps the reward non-negative
+(a slide is not punished for a grasp value that fell) and never above the paper's
+fixed slide reward, below every grasp reward.
 """
 
 from __future__ import annotations
@@ -41,9 +59,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from gsctl.actions import GRASP
 from gsctl.agents.policy import Decision, Observation, epsilon_greedy
 from gsctl.agents.replay import PrioritizedReplay, Transition, beta_at
-from gsctl.config import Config
+from gsctl.config import Config, RewardConfig
 
 REPLAY_STREAM = 1
 """Stream id that separates the replay memory's random numbers from the run's other streams."""
@@ -51,6 +70,25 @@ REPLAY_STREAM = 1
 
 def _stream_seed(seed: int, stream: int) -> int:
     return int(np.random.SeedSequence([seed, stream]).generate_state(1)[0])
+
+
+def slide_gain_reward(before: float, after: float, rewards: RewardConfig) -> float:
+    """The gs-gain reward of a changing slide: clip(after - before, 0, slide_changed).
+
+    Args:
+        before: max grasp Q(s) over all rotations and pixels.
+        after: max grasp Q(s') likewise.
+        rewards: the reward scheme (its `slide_changed` is the cap).
+    """
+    return float(min(max(after - before, 0.0), rewards.slide_changed))
+
+
+def changing_slide(t: Transition, rewards: RewardConfig) -> bool:
+    """Whether a transition is a slide that changed the scene and lost nothing (the slides
+    whose reward gs-gain recomputes); `success` when recorded, else its reward."""
+    if t.action.kind == GRASP:
+        return False
+    return bool(t.success) if t.success is not None else t.reward > rewards.failed
 
 
 class PixelwiseLearner:
@@ -300,13 +338,46 @@ class GSLearner(PixelwiseLearner):
 
         With `keep`, the online maps are kept for the next decision on s'.
         """
+        return self._bootstrap(self._online(color, height, keep), color, height)
+
+    def _online(self, color: np.ndarray, height: np.ndarray, keep: bool = False) -> np.ndarray:
+        """(3, R, H, W) online maps of s'; with `keep`, kept for the next decision on s'."""
         online = self._raw_maps(self.qnet, color, height)
         if keep and self.config.train.reuse_target_maps:
             self._kept = (color, height, online)
+        return online
+
+    def _bootstrap(self, online: np.ndarray, color: np.ndarray, height: np.ndarray) -> float:
+        """max_a Q(s', a) from the online maps of s' (double_q: the target network's value
+        at their argmax)."""
         if self.target_net is None:
             return float(online.max())
         best = int(np.argmax(online))
         return float(self._raw_maps(self.target_net, color, height).reshape(-1)[best])
+
+    def best_grasp(self, color: np.ndarray, height: np.ndarray) -> float:
+        """max grasp Q(s) over all rotations and pixels, current weights, eval mode (the
+        grasp FCN alone)."""
+        self.qnet.eval()
+        color = np.asarray(color)
+        color = color if color.flags.writeable else color.copy()
+        with torch.no_grad():
+            return float(np.max(self.qnet.q_maps(color, height, kind=GRASP)))
+
+    def reward_of(self, t: Transition, next_online: np.ndarray | None = None) -> float:
+        """The reward `t` is trained with: its stored reward, or with `train.slide_gain`
+        the gain of a changing slide (see the module docstring).
+
+        Args:
+            t: the transition.
+            next_online: the online maps of t's next state when already computed.
+        """
+        if not (self.config.train.slide_gain and changing_slide(t, self.config.rewards)):
+            return float(t.reward)
+        if next_online is None:
+            next_online = self._online(t.next_color, t.next_height)
+        after = float(np.max(next_online[GRASP]))
+        return slide_gain_reward(self.best_grasp(t.color, t.height), after, self.config.rewards)
 
     def _targets(self, batch: list[Transition], future: float | None = None) -> np.ndarray:
         gamma = self.config.train.gamma
@@ -315,11 +386,13 @@ class GSLearner(PixelwiseLearner):
         targets = []
         for i, t in enumerate(batch):
             if t.done:
-                targets.append(t.reward)
+                targets.append(self.reward_of(t))
             elif i == 0 and future is not None:
-                targets.append(t.reward + gamma * future)
+                targets.append(self.reward_of(t) + gamma * future)
             else:
-                targets.append(t.reward + gamma * self._future(t.next_color, t.next_height, i == 0))
+                online = self._online(t.next_color, t.next_height, keep=i == 0)
+                bootstrap = self._bootstrap(online, t.next_color, t.next_height)
+                targets.append(self.reward_of(t, online) + gamma * bootstrap)
         return np.array(targets, dtype=np.float32)
 
     def _losses(self, predicted: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:

@@ -27,8 +27,14 @@ def build_learner_for(config: Config, qnet: QNetwork, device: torch.device) -> L
     """The learner of `config.train.method` around an existing Q-network.
 
     Raises:
-        ConfigError: an unknown method.
+        ConfigError: an unknown method, or `train.slide_gain` outside G&S with slide rewards
+            (the baseline's labels have no reward to replace).
     """
+    if config.train.slide_gain and (config.train.method != "gs" or not config.train.slide_rewards):
+        raise ConfigError(
+            "train.slide_gain: a reward of G&S's changing slides; it needs method gs and "
+            "slide_rewards"
+        )
     if config.train.method == "gs":
         return GSLearner(qnet, config, device)
     if config.train.method == "baseline":

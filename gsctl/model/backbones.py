@@ -54,6 +54,9 @@ LITE_STEM_MULTIPLIER = 2
 _OLD_DENSENET_KEY = re.compile(r"(denselayer\d+\.)(norm|relu|conv)\.([12])\.")
 """Published DenseNet files name `norm1` as `norm.1` (a Sequential of old torchvision)."""
 _NUM_BATCHES = "num_batches_tracked"
+HEAD_PREFIXES: tuple[str, ...] = ("classifier.", "fc.")
+"""Keys of the classification heads of torchvision's DenseNet (`classifier`) and ResNet
+(`fc`) files: not part of a trunk, ignored when a file is loaded into one."""
 
 
 class PretrainedError(GsctlError):
@@ -540,12 +543,15 @@ def read_state_dict(path: str | Path) -> dict[str, Tensor]:
 
 
 def apply_state_dict(module: nn.Module, state: Mapping[str, Tensor], source: str) -> None:
-    """Copy a normalised pretrained state into `module`; extra keys are ignored.
+    """Copy a normalised pretrained state into `module`, all or nothing.
 
-    Missing `num_batches_tracked` counters keep the module's own value.
+    Missing `num_batches_tracked` counters keep the module's own value. The keys of a
+    published file's classification head (`HEAD_PREFIXES`) are ignored; any other key the
+    module lacks is refused, as it means a file of another trunk, depth or width.
 
     Raises:
-        PretrainedError: a key of `module` is missing from `state` or has another shape.
+        PretrainedError: the first key of `module` that is missing from `state` or has
+            another shape, else the first key of `state` that `module` lacks.
     """
     own = module.state_dict()
     merged = {}
@@ -562,6 +568,11 @@ def apply_state_dict(module: nn.Module, state: Mapping[str, Tensor], source: str
                 f"expected {tuple(target.shape)}"
             )
         merged[key] = value
+    for key in state:
+        if key not in own and not key.startswith(HEAD_PREFIXES):
+            raise PretrainedError(
+                f"{source}: unexpected key {key!r} (this trunk has no such parameter)"
+            )
     module.load_state_dict(merged, strict=True)
 
 

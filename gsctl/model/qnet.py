@@ -100,15 +100,18 @@ class QNetwork(nn.Module):
         return self.fcns[ACTION_NAMES[kind]]
 
     def load_pretrained(self, path: str | Path) -> None:
-        """Load a local ImageNet state-dict file into every trunk of the three FCNs.
+        """Load a local trunk state-dict file (ImageNet, or `gsctl pretrain`) into every
+        trunk of the three FCNs.
 
         Raises:
-            PretrainedError: unreadable file or a missing / mis-shaped key.
+            PretrainedError: unreadable file or a missing, unexpected or mis-shaped key;
+                the message names the file, the key and this network's trunk.
         """
         state = read_state_dict(path)
+        trunk_name = f"{self.config.backbone}, width {self.config.width}"
         for fcn in self.fcns.values():
             for trunk in fcn.trunks():
-                apply_state_dict(trunk, state, str(path))
+                apply_state_dict(trunk, state, f"--pretrained {path} (trunk {trunk_name})")
 
     # --- inputs -----------------------------------------------------------------------------
 
@@ -201,6 +204,26 @@ class QNetwork(nn.Module):
         side = self.pixels
         return q.view(batch, rotations, len(ACTION_NAMES), side, side).transpose(1, 2)
 
+    def kind_forward(self, color_n: Tensor, height_n: Tensor, kind: int) -> Tensor:
+        """One FCN at all rotations: `forward`'s maps of primitive `kind` alone.
+
+        A third of `forward`'s cost, for the value of one primitive everywhere (the best
+        grasp of a state, as the slide-gain reward needs).
+
+        Args:
+            color_n: (B, 3, H, W) normalised colour.
+            height_n: (B, 1, H, W) normalised height.
+            kind: 0 grasp, 1 left_slide, 2 right_slide.
+
+        Returns:
+            Q maps (B, R, H, W) of that primitive: rotation, row, col.
+        """
+        batch, rotations = color_n.shape[0], self.rotations
+        angles = self.yaws.repeat(batch)
+        color, height = self._inputs(color_n, height_n, angles, rotations)
+        q = self._rotate_out(self.fcn(kind)(color, height), angles)
+        return q.view(batch, rotations, self.pixels, self.pixels)
+
     def rotation_batch_loop(self, color_n: Tensor, height_n: Tensor) -> Tensor:
         """Same as `forward`, one rotation of one sample at a time (batch 1, as VPG does).
 
@@ -259,7 +282,7 @@ class QNetwork(nn.Module):
         inverse[torch.cat(order)] = torch.arange(batch, device=kinds.device)
         return q[inverse]
 
-    def q_maps(self, color: np.ndarray, height: np.ndarray) -> np.ndarray:
+    def q_maps(self, color: np.ndarray, height: np.ndarray, kind: int | None = None) -> np.ndarray:
         """Q maps of one heightmap for a decision, in inference mode.
 
         Uses the module's current train / eval mode (decisions want `.eval()`) and bf16
@@ -268,14 +291,20 @@ class QNetwork(nn.Module):
         Args:
             color: (H, W, 3) uint8 (or batched (B, H, W, 3)).
             height: (H, W) float32 metres (or batched (B, H, W)).
+            kind: only this primitive's maps (`kind_forward`); None: all three.
 
         Returns:
-            (3, R, H, W) float32 (or (B, 3, R, H, W) for batched input).
+            (3, R, H, W) float32 (or (B, 3, R, H, W) for batched input); with `kind`,
+            (R, H, W) (or (B, R, H, W)).
         """
         single = np.ndim(color) == 3
         with torch.inference_mode(), self._autocast():
             color_n, height_n = self.preprocess(color, height)
-            q = self.forward(color_n, height_n).float().cpu().numpy()
+            if kind is None:
+                q = self.forward(color_n, height_n)
+            else:
+                q = self.kind_forward(color_n, height_n, kind)
+            q = q.float().cpu().numpy()
         return q[0] if single else q
 
     def _autocast(self) -> torch.autocast | nullcontext:

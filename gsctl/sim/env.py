@@ -33,7 +33,7 @@ from gymnasium.utils import seeding
 
 from gsctl import scenarios
 from gsctl.actions import GRASP, Action, Outcome, pixel_to_xy, reward
-from gsctl.config import PACKED, Config, ConfigError, rotation_yaw_rad
+from gsctl.config import PACKED, SCENARIO_SETS, VPG_RANDOM, Config, ConfigError, rotation_yaw_rad
 from gsctl.sim.cell import Cell
 from gsctl.sim.primitives import grasp, slide
 from gsctl.sim.shapes import ObjectSpec
@@ -110,12 +110,9 @@ class GraspSlideEnv(gym.Env):
             return list(scenarios.load_scenario(Path(options["scenario"]), ws).objects)
         if options.get("density") == PACKED:
             return scenarios.packed_layout(rng, ws)
-        if options.get("density") == "complicated":
-            files = scenarios.complicated_scenarios()
-            if not files:
-                raise ValueError("density 'complicated': no files in scenarios/complicated/")
-            chosen = files[int(rng.integers(len(files)))]
-            return list(scenarios.load_scenario(chosen, ws).objects)
+        if options.get("density") in (*SCENARIO_SETS, VPG_RANDOM):
+            # A drawn file of a scenario set (complicated, vpg-hard), or VPG's clutter.
+            return scenarios.category_scene(rng, options["density"], ws, sim)
         if "density" in options:
             count = scenarios.density_objects(rng, options["density"])
         else:
@@ -133,7 +130,8 @@ class GraspSlideEnv(gym.Env):
                 constructor's seed until a reset gives one).
             options: at most one of {"scenario": path}, {"objects": N}, {"density": name}
                 ("min", "medium", "max", "complicated", "packed": see
-                scenarios.packed_layout), {"specs": [ObjectSpec, ...]};
+                scenarios.packed_layout, "vpg-hard", "vpg-random": see docs/vpg.md),
+                {"specs": [ObjectSpec, ...]};
                 none (or {}): the environment's `options`, else a random clutter of
                 config.train.objects.
 

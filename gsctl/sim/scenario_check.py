@@ -48,15 +48,15 @@ def _check_start(
             depth = -min((pt[CLOSEST_POINT_DISTANCE] for pt in points), default=0.0)
             if depth > tol:
                 raise ScenarioError(
-                    f"{where}: object {i + 1} ({specs[i].shape}) and object {j + 1} "
-                    f"({specs[j].shape}) interpenetrate by {depth * 1000:.1f} mm at the start"
+                    f"{where}: object {i + 1} ({specs[i].label}) and object {j + 1} "
+                    f"({specs[j].label}) interpenetrate by {depth * 1000:.1f} mm at the start"
                 )
 
 
 def _check_end(where: str, cell: Cell, bodies: list[int], specs: tuple[ObjectSpec, ...]) -> None:
     """Refuse any object that the environment's reset would remove as lost (Cell.remove_lost)."""
     for index, (body, spec) in enumerate(zip(bodies, specs, strict=True), start=1):
-        label = object_label(where, index, spec.shape)
+        label = object_label(where, index, spec.label)
         x, y, z = cell.to_workspace(cell.object_center(body))
         if not cell.in_workspace(body):
             # The belt is wider and longer than the workspace, so a centre below the belt

@@ -8,6 +8,13 @@ tunnel along y; the l_block's corner is at (-x, -y); the t_block's stem points
 toward -y. A shape is a list of parts (boxes, a cylinder, or an extruded convex
 polygon); masses come from a wood-like density and the shape's true volume.
 
+An object may instead be a mesh (`shape = MESH`, gsctl.sim.mesh_geometry), and any
+object may be tilted: its orientation is `roll` about x, then `pitch` about y, then
+`yaw` about z (fixed axes, degrees; R = Rz(yaw) Ry(pitch) Rx(roll)). A tilted object's
+base frame is that of its bounding box after roll and pitch: origin at the centre of
+that box seen from above, on its lowest point (`object_extent`, `base_offset`). Without
+roll and pitch, a built-in shape's base frame is the one above.
+
 Pure numpy: scene layouts and scenario files (gsctl.scenarios) use these without
 PyBullet; gsctl.sim.shapes builds the bodies.
 """
@@ -16,8 +23,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+
+from gsctl.sim.mesh_geometry import load_mesh
 
 SHAPE_NAMES: tuple[str, ...] = (
     "cube",
@@ -32,6 +42,9 @@ SHAPE_NAMES: tuple[str, ...] = (
     "t_block",
 )
 """The 10 shape names of the contract, in docs/method.md order."""
+
+MESH = "mesh"
+"""Shape name of an object read from a mesh file (`ObjectSpec.mesh`)."""
 
 DENSITY_KG_M3 = 650.0
 """Wood-like material density of every object, kg/m^3."""
@@ -62,6 +75,8 @@ DEFAULT_COLORS: dict[str, tuple[float, float, float]] = {
     "t_block": (0.55, 0.34, 0.18),
 }
 """Default RGB (0..1) of each shape, all distinct."""
+DEFAULT_MESH_COLOR = (0.72, 0.70, 0.66)
+"""Default RGB (0..1) of a mesh object."""
 
 
 @dataclass(frozen=True)
@@ -83,13 +98,29 @@ class ObjectSpec:
     """One object to place in the workspace."""
 
     shape: str
-    """One of SHAPE_NAMES."""
+    """One of SHAPE_NAMES, or MESH."""
     position: tuple[float, float, float]
     """Workspace frame, metres: footprint centre x, y; z = lowest point's height above the belt."""
     yaw: float = 0.0
-    """Rotation about z, degrees."""
+    """Rotation about z, degrees (applied last)."""
     color: tuple[float, float, float] | None = None
     """RGB in 0..1; None takes the shape's default colour."""
+    roll: float = 0.0
+    """Rotation about x, degrees (applied first)."""
+    pitch: float = 0.0
+    """Rotation about y, degrees (applied after roll)."""
+    mesh: str = ""
+    """The OBJ file of a MESH object (metres); empty for the built-in shapes."""
+
+    @property
+    def tilted(self) -> bool:
+        """Whether the object is rotated about a horizontal axis."""
+        return self.roll != 0.0 or self.pitch != 0.0
+
+    @property
+    def label(self) -> str:
+        """How messages name the object's kind: the shape, or `mesh <file name>`."""
+        return f"{MESH} {Path(self.mesh).name}" if self.shape == MESH else self.shape
 
 
 @dataclass(frozen=True)
@@ -239,12 +270,93 @@ SHAPES: dict[str, ShapeSpec] = {name: _make_spec(name) for name in SHAPE_NAMES}
 
 def object_color(spec: ObjectSpec) -> tuple[float, float, float]:
     """The spec's colour, or its shape's default colour when it has none."""
-    return spec.color if spec.color is not None else DEFAULT_COLORS[spec.shape]
+    if spec.color is not None:
+        return spec.color
+    return DEFAULT_MESH_COLOR if spec.shape == MESH else DEFAULT_COLORS[spec.shape]
+
+
+def rotation_matrix(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
+    """(3, 3) rotation Rz(yaw) Ry(pitch) Rx(roll), angles in degrees (PyBullet's Euler order)."""
+    (cr, sr), (cp, sp), (cy, sy) = (
+        (math.cos(math.radians(a)), math.sin(math.radians(a)))
+        for a in (roll_deg, pitch_deg, yaw_deg)
+    )
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    return rz @ ry @ rx
+
+
+def _rotated_part_extent(part: Part, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    if isinstance(part, CylinderPart):
+        # Exact: the rim circle's extent along axis i is r * sqrt(1 - a_i^2) for axis a.
+        axis = rot[:, 2]
+        half = part.height / 2.0 * np.abs(axis) + part.radius * np.sqrt(np.clip(1 - axis**2, 0, 1))
+        centre = rot @ np.asarray(part.center)
+        return centre - half, centre + half
+    if isinstance(part, BoxPart):
+        c, h = np.asarray(part.center), np.asarray(part.half_extents)
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+        points = c + signs * h
+    else:
+        half = part.length / 2.0
+        points = np.array([(x, y, z) for y, z in part.section for x in (-half, half)])
+    rotated = points @ rot.T
+    return rotated.min(axis=0), rotated.max(axis=0)
+
+
+def object_extent(spec: ObjectSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding box (low (3,), high (3,)), metres, of the object after its roll and pitch.
+
+    In the object's own frame (a shape's base frame, or the mesh file's frame) rotated by
+    Ry(pitch) Rx(roll); yaw is left out, so the box's x and y sides are the footprint's at
+    yaw 0.
+
+    Raises:
+        MeshError: the mesh file of a MESH object cannot be used.
+    """
+    tilt = rotation_matrix(spec.roll, spec.pitch, 0.0)
+    if spec.shape == MESH:
+        points = load_mesh(spec.mesh).vertices @ tilt.T
+        return points.min(axis=0), points.max(axis=0)
+    boxes = [_rotated_part_extent(part, tilt) for part in shape_parts(spec.shape)]
+    return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
+
+
+def base_offset(spec: ObjectSpec) -> np.ndarray:
+    """(3,) the object's base point (footprint centre on its lowest point) in its own frame
+    rotated by roll and pitch, metres; zero for an untilted built-in shape."""
+    if spec.shape != MESH and not spec.tilted:
+        return np.zeros(3)
+    low, high = object_extent(spec)
+    return np.array([(low[0] + high[0]) / 2.0, (low[1] + high[1]) / 2.0, low[2]])
+
+
+def object_size(spec: ObjectSpec) -> tuple[float, float, float]:
+    """Footprint x, y at yaw 0 and height, metres, of the object as oriented by `spec`."""
+    if spec.shape != MESH and not spec.tilted:
+        info = SHAPES[spec.shape]
+        return info.footprint[0], info.footprint[1], info.height
+    low, high = object_extent(spec)
+    size = high - low
+    return float(size[0]), float(size[1]), float(size[2])
+
+
+def object_corners(spec: ObjectSpec, x: float, y: float) -> np.ndarray:
+    """Corners (4, 2), metres, of the spec's footprint at yaw `spec.yaw`, centred at (x, y)."""
+    if spec.shape != MESH and not spec.tilted:
+        return footprint_corners(spec.shape, x, y, spec.yaw)
+    fx, fy, _ = object_size(spec)
+    return _corners(fx, fy, x, y, spec.yaw)
 
 
 def footprint_corners(shape: str, x: float, y: float, yaw_deg: float) -> np.ndarray:
     """Corners (4, 2), metres, of the shape's yaw-0 footprint rotated by yaw, centred at (x, y)."""
     fx, fy = SHAPES[shape].footprint
+    return _corners(fx, fy, x, y, yaw_deg)
+
+
+def _corners(fx: float, fy: float, x: float, y: float, yaw_deg: float) -> np.ndarray:
     local = np.array([[-fx, -fy], [fx, -fy], [fx, fy], [-fx, fy]]) / 2.0
     yaw = math.radians(yaw_deg)
     rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])

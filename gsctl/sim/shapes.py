@@ -10,22 +10,35 @@ Collision geometry:
     - half_cylinder, triangular_prism: convex hulls of vertices generated here.
       Bullet pads a convex hull by its collision margin, so the hull vertices
       are inset by that margin and the padded surface is the nominal one.
+    - mesh objects (gsctl.sim.mesh_geometry): the convex hull of the mesh, or, for a
+      concave mesh, the convex parts of its stored decomposition (`<stem>_vhacd.obj`).
+      A general hull cannot be inset exactly, so these bodies get a small collision
+      margin (MESH_MARGIN, 0.1 mm) instead of Bullet's 1 mm: they rest on and touch
+      other bodies within 0.1 mm of their true surface.
 
 The link frame sits at the centre of mass, so the simulated body balances correctly.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import math
+import os
+import sys
+from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 
 from gsctl.config import WorkspaceConfig
 from gsctl.sim.bullet import p
+from gsctl.sim.mesh_geometry import MeshError, decomposition_path, load_mesh
 from gsctl.sim.shape_geometry import (
     ARC_SEGMENTS,
     DEFAULT_COLORS,
     DENSITY_KG_M3,
+    MESH,
     SHAPE_NAMES,
     SHAPES,
     BoxPart,
@@ -34,9 +47,11 @@ from gsctl.sim.shape_geometry import (
     Part,
     PrismPart,
     ShapeSpec,
+    base_offset,
     center_of_mass,
     footprint_corners,
     object_color,
+    rotation_matrix,
     shape_parts,
 )
 
@@ -46,6 +61,7 @@ __all__ = [
     "DENSITY_KG_M3",
     "HULL_MARGIN",
     "LATERAL_FRICTION",
+    "MESH_MARGIN",
     "RESTITUTION",
     "ROLLING_FRICTION",
     "SHAPES",
@@ -53,10 +69,12 @@ __all__ = [
     "SPINNING_FRICTION",
     "ObjectSpec",
     "ShapeSpec",
+    "create_object",
     "create_shape",
     "footprint_corners",
     "object_color",
     "spawn_objects",
+    "write_decomposition",
 ]
 
 LATERAL_FRICTION = 0.7
@@ -69,6 +87,13 @@ RESTITUTION = 0.0
 """Bounciness; wood on a rubber belt barely bounces."""
 HULL_MARGIN = 0.001
 """Bullet's default collision margin of a convex hull, metres (the hull is inset by it)."""
+MESH_MARGIN = 0.0001
+"""Collision margin of a mesh body, metres. Bullet pads a convex hull by its margin (1 mm
+by default), which a general hull cannot be inset by exactly; 0.1 mm keeps a mesh's surface
+within 0.1 mm of the file's. A margin of zero would be exact, but then the jaws' friction
+does not hold: no mesh object could be grasped."""
+VHACD_RESOLUTION = 1_000_000
+"""Voxels of V-HACD's voxelisation of a mesh (`write_decomposition`)."""
 
 
 def _inset_polygon(poly: np.ndarray, distance: float) -> np.ndarray:
@@ -249,17 +274,160 @@ def create_shape(
     return body
 
 
+def _mesh_shapes(
+    client: int, mesh_path: str, com: np.ndarray, rgba: list[float]
+) -> tuple[int, int]:
+    """Collision and visual shape ids of a mesh object, relative to its centre of mass."""
+    decomposition = decomposition_path(mesh_path)
+    # A single-object OBJ becomes the convex hull of its vertices; the decomposition's
+    # OBJ, one object per convex part, becomes a compound of those hulls.
+    collision_file = str(decomposition) if decomposition.is_file() else mesh_path
+    offset = (-com).tolist()
+    try:
+        col = p.createCollisionShape(
+            p.GEOM_MESH,
+            fileName=collision_file,
+            collisionFramePosition=offset,
+            physicsClientId=client,
+        )
+        vis = p.createVisualShape(
+            p.GEOM_MESH,
+            fileName=mesh_path,
+            visualFramePosition=offset,
+            rgbaColor=rgba,
+            physicsClientId=client,
+        )
+    except p.error as error:
+        raise MeshError(f"{mesh_path}: PyBullet cannot load the mesh: {error}") from None
+    return col, vis
+
+
+def create_object(
+    client: int, spec: ObjectSpec, base_center_world: tuple[float, float, float]
+) -> int:
+    """Create the dynamic object of `spec`, oriented by its roll, pitch and yaw.
+
+    An untilted built-in shape is `create_shape`'s body. Otherwise the body's orientation
+    is R = Rz(yaw) Ry(pitch) Rx(roll), and its base point (`base_offset`: the footprint
+    centre on the lowest point, after roll and pitch) goes to `base_center_world`.
+
+    Args:
+        client: PyBullet client id.
+        spec: the object (its position is not read here).
+        base_center_world: world point (m) of the object's base point.
+
+    Returns:
+        The body id.
+
+    Raises:
+        MeshError: the mesh file of a MESH object cannot be used.
+    """
+    color = object_color(spec)
+    if spec.shape != MESH and not spec.tilted:
+        return create_shape(client, spec.shape, base_center_world, spec.yaw, color)
+    rgba = [float(c) for c in color] + [1.0]
+    if spec.shape == MESH:
+        mesh = load_mesh(spec.mesh)
+        com, mass = np.asarray(mesh.center_of_mass), DENSITY_KG_M3 * mesh.volume
+        col, vis = _mesh_shapes(client, mesh.path, com, rgba)
+    else:
+        parts = shape_parts(spec.shape)
+        _, com = center_of_mass(parts)
+        mass = SHAPES[spec.shape].mass
+        col, vis = _collision_and_visual(client, parts, com, rgba)
+    tilt = rotation_matrix(spec.roll, spec.pitch, 0.0)
+    # The centre of mass relative to the base point, before and after the yaw.
+    local = tilt @ com - base_offset(spec)
+    yaw = math.radians(spec.yaw)
+    cos, sin = math.cos(yaw), math.sin(yaw)
+    com_world = (
+        base_center_world[0] + cos * local[0] - sin * local[1],
+        base_center_world[1] + sin * local[0] + cos * local[1],
+        base_center_world[2] + local[2],
+    )
+    orientation = p.getQuaternionFromEuler((math.radians(spec.roll), math.radians(spec.pitch), yaw))
+    body = p.createMultiBody(
+        baseMass=mass,
+        baseCollisionShapeIndex=col,
+        baseVisualShapeIndex=vis,
+        basePosition=com_world,
+        baseOrientation=orientation,
+        physicsClientId=client,
+    )
+    p.changeDynamics(
+        body,
+        -1,
+        lateralFriction=LATERAL_FRICTION,
+        spinningFriction=SPINNING_FRICTION,
+        rollingFriction=ROLLING_FRICTION,
+        restitution=RESTITUTION,
+        physicsClientId=client,
+    )
+    if spec.shape == MESH:
+        p.changeDynamics(body, -1, collisionMargin=MESH_MARGIN, physicsClientId=client)
+    return body
+
+
 def spawn_objects(client: int, specs: list[ObjectSpec], ws: WorkspaceConfig) -> list[int]:
     """Create the objects of `specs` (workspace-frame poses) in the world.
 
     Returns:
         Body ids, in the order of `specs`.
+
+    Raises:
+        MeshError: the mesh file of a MESH object cannot be used.
     """
     ox, oy, oz = ws.origin_world
     bodies = []
     for spec in specs:
         x, y, z = spec.position
-        bodies.append(
-            create_shape(client, spec.shape, (ox + x, oy + y, oz + z), spec.yaw, object_color(spec))
-        )
+        bodies.append(create_object(client, spec, (ox + x, oy + y, oz + z)))
     return bodies
+
+
+@contextlib.contextmanager
+def _quiet_stdout() -> Iterator[None]:
+    """Standard output's file descriptor pointed at /dev/null: V-HACD prints its progress
+    there from C, past Python's sys.stdout."""
+    try:
+        sys.stdout.flush()
+        saved = os.dup(1)
+    except (OSError, ValueError):  # no usable standard output: nothing to keep clean
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        ctypes.CDLL(None).fflush(None)
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
+def write_decomposition(mesh_path: str | Path, out_path: str | Path, log_path: str | Path) -> int:
+    """Decompose a mesh into convex parts with PyBullet's V-HACD and write them as OBJ.
+
+    Args:
+        mesh_path: the OBJ mesh.
+        out_path: the OBJ file to write, one object per convex part.
+        log_path: V-HACD's log file.
+
+    Returns:
+        The number of convex parts: 1 means the mesh is (nearly) convex and its hull is
+        its shape.
+
+    Raises:
+        MeshError: V-HACD wrote no parts.
+    """
+    with _quiet_stdout():
+        p.vhacd(str(mesh_path), str(out_path), str(log_path), resolution=VHACD_RESOLUTION)
+    try:
+        text = Path(out_path).read_text(encoding="utf-8")
+    except OSError as error:
+        raise MeshError(f"{mesh_path}: V-HACD wrote no decomposition: {error}") from None
+    parts = sum(1 for line in text.splitlines() if line.startswith("o "))
+    if parts == 0:
+        raise MeshError(f"{mesh_path}: V-HACD found no convex part")
+    return parts
