@@ -504,6 +504,31 @@ def _episode_progress(
         yield lambda row: progress.advance(task)
 
 
+def _evaluate(
+    spec: PolicySpec,
+    jobs: list[Any],
+    categories: list[str],
+    out: Path,
+    workers: int | None,
+    title: str,
+    recorder: EpisodeRecorder | None = None,
+    address: str | None = None,
+    quiet: bool = False,
+) -> list[dict[str, Any]]:
+    """Run the evaluation with progress (default workers: the usable CPUs); its summary."""
+    if recorder is not None:
+        workers = 1  # pictures and videos are taken in this process
+    elif workers is None:
+        workers = usable_cpus()
+    with _episode_progress(title, len(jobs), quiet) as on_row:
+        summary = run_evaluation(
+            spec, jobs, categories, out, _command_line(), workers, recorder, on_row, address
+        )
+    if recorder is not None:
+        recorder.close()
+    return summary
+
+
 def _evaluate_and_print(
     spec: PolicySpec,
     jobs: list[Any],
@@ -515,16 +540,7 @@ def _evaluate_and_print(
     address: str | None = None,
     quiet: bool = False,
 ) -> None:
-    if recorder is not None:
-        workers = 1  # pictures and videos are taken in this process
-    elif workers is None:
-        workers = usable_cpus()
-    with _episode_progress(title, len(jobs), quiet) as on_row:
-        summary = run_evaluation(
-            spec, jobs, categories, out, _command_line(), workers, recorder, on_row, address
-        )
-    if recorder is not None:
-        recorder.close()
+    summary = _evaluate(spec, jobs, categories, out, workers, title, recorder, address, quiet)
     heading = f"{title} ({spec.kind}, rules {policy_rules(spec)})"
     console.print(_summary_table(heading, summary, console.width))
     console.print(f"wrote {out / 'episodes.csv'} and {out / 'summary.csv'}")
@@ -645,11 +661,9 @@ def test_vpg(
             policy.value, checkpoint, preset_name.value, device, rules, learn, feed=feed
         )
         folder = out or Path("results") / f"test-vpg-{policy.value}-{_stamp()}"
-        with _episode_progress("test-vpg", len(jobs), quiet) as on_row:
-            summary = run_evaluation(
-                spec, jobs, categories, folder, _command_line(),
-                usable_cpus() if workers is None else workers, None, on_row, address,
-            )  # fmt: skip
+        summary = _evaluate(
+            spec, jobs, categories, folder, workers, "test-vpg", address=address, quiet=quiet
+        )
         heading = f"VPG's Tables I and II ({spec.kind}, rules {policy_rules(spec)})"
         table = Table(title=heading, box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False)
         for name in TABLE_HEADERS:
