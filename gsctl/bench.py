@@ -162,6 +162,14 @@ SETTINGS: tuple[str, ...] = (
 """Numbers that describe the run rather than measure it."""
 
 
+ProgressHook = Callable[[str, int, int, str], None]
+"""`progress(task, done, total, note)`, how the long commands (bench, compare, pretrain)
+say where a long part of their work stands: called with what is done when a task starts
+(0, or what a continued run already has) and after each finished unit, `note` saying in a
+few words how that unit went. Where a caller passes one, it replaces the per-unit lines of
+the command's `log` (a terminal shows a progress bar instead)."""
+
+
 class BenchError(GsctlError):
     """A measurement that could not be made (e.g. a failed memory subprocess)."""
 
@@ -437,19 +445,37 @@ def memory_pixels(config: Config) -> int:
 
 
 def measure_memory(
-    config: Config, device: torch.device, repeat: int, log: Callable[[str], None]
+    config: Config,
+    device: torch.device,
+    repeat: int,
+    log: Callable[[str], None],
+    progress: ProgressHook | None = None,
 ) -> dict[str, float]:
-    """memory_efficient on vs off for training steps of the paper network (fresh processes)."""
+    """memory_efficient on vs off for training steps of the paper network (fresh processes).
+
+    Args:
+        config: the preset (its name picks the heightmap size, `memory_pixels`).
+        device: where the steps run.
+        repeat: timed steps in each process.
+        log: without `progress`, receives a line per process.
+        progress: told of each of the two processes (task `memory`), or None.
+    """
     pixels = memory_pixels(config)
     base = paper().model
     steps = {}
-    for flag in (False, True):
+    if progress is not None:
+        progress("memory", 0, 2, "")
+    for done, flag in enumerate((False, True), start=1):
         steps[flag] = run_memory_step(replace(base, memory_efficient=flag), pixels, device, repeat)
         label = "memory-efficient" if flag else "standard"
-        log(
-            f"  {label}: +{steps[flag]['added_bytes'] / MEBIBYTE:.0f} MiB peak, "
+        line = (
+            f"{label}: +{steps[flag]['added_bytes'] / MEBIBYTE:.0f} MiB peak, "
             f"{steps[flag]['step_s']:.2f} s per step (median of {repeat})"
         )
+        if progress is not None:
+            progress("memory", done, 2, line)
+        else:
+            log(f"  {line}")
     standard, efficient = steps[False], steps[True]
     if standard["added_bytes"] <= 0 or efficient["added_bytes"] <= 0:
         raise BenchError("memory measurement saw no memory added by a training step")
@@ -624,12 +650,26 @@ def slide_action(config: Config, obs: dict[str, np.ndarray]) -> Action:
     return best[1] if best is not None else Action(RIGHT_SLIDE, 0, side // 2, side // 2)
 
 
-def measure_sim(config: Config, repeat: int, log: Callable[[str], None]) -> dict[str, list[float]]:
-    """Grasp and slide wall times, reset times and real-time factors, one clutter per repetition."""
+def measure_sim(
+    config: Config,
+    repeat: int,
+    log: Callable[[str], None],
+    progress: ProgressHook | None = None,
+) -> dict[str, list[float]]:
+    """Grasp and slide wall times, reset times and real-time factors, one clutter per repetition.
+
+    Args:
+        config: the preset whose work cell is timed.
+        repeat: timed repetitions (after WARMUP untimed ones).
+        log: without `progress`, receives a line per timed action.
+        progress: told of every repetition (task `simulation`), or None.
+    """
     env = GraspSlideEnv(config, seed=BENCH_SEED)
     out: dict[str, list[float]] = {
         k: [] for k in ("sim_grasp_s", "sim_slide_s", "sim_reset_s", "sim_realtime_factor")
     }
+    if progress is not None:
+        progress("simulation", 0, repeat + WARMUP, "")
     try:
         for rep in range(repeat + WARMUP):
             start = time.perf_counter()
@@ -644,12 +684,15 @@ def measure_sim(config: Config, repeat: int, log: Callable[[str], None]) -> dict
                 walls[name] = time.perf_counter() - start
                 sim_s += float(info["sim_seconds"])
                 wall_s += walls[name]
-                if rep >= WARMUP:
+                if rep >= WARMUP and progress is None:
                     reason = info["reason"] or "ok"
                     log(
                         f"  {action.name} at ({action.row}, {action.col}): "
                         f"{walls[name]:.2f} s, {reason}"
                     )
+            if progress is not None:
+                note = f"grasp {walls['sim_grasp_s']:.2f} s, slide {walls['sim_slide_s']:.2f} s"
+                progress("simulation", rep + 1, repeat + WARMUP, note)
             if rep < WARMUP:
                 continue
             for name, wall in walls.items():
@@ -676,14 +719,28 @@ class _EpisodeTimer(EpisodeHook):
 
 
 def measure_episode(
-    config: Config, qnet: torch.nn.Module, repeat: int, log: Callable[[str], None]
+    config: Config,
+    qnet: torch.nn.Module,
+    repeat: int,
+    log: Callable[[str], None],
+    progress: ProgressHook | None = None,
 ) -> dict[str, list[float]]:
-    """Wall seconds and actions of `repeat` whole greedy episodes of the preset's network."""
+    """Wall seconds and actions of `repeat` whole greedy episodes of the preset's network.
+
+    Args:
+        config: the preset whose work cell plays them.
+        qnet: the network that acts.
+        repeat: episodes.
+        log: without `progress`, receives a line per episode.
+        progress: told of every episode (task `episode`), or None.
+    """
     env = GraspSlideEnv(config, seed=BENCH_SEED)
     policy = GreedyQPolicy(qnet)
     rng = np.random.default_rng(BENCH_SEED)
     timer = _EpisodeTimer()
     seconds, actions = [], []
+    if progress is not None:
+        progress("episode", 0, repeat, "")
     try:
         for rep in range(repeat):
             seed = BENCH_SEED + 100 + rep
@@ -691,7 +748,11 @@ def measure_episode(
             seconds.append(time.perf_counter() - timer.start)
             actions.append(len(result.outcomes))
             placed = sum(outcome.placed for outcome in result.outcomes)
-            log(f"  episode {rep}: {actions[-1]} actions, {placed} placed, {seconds[-1]:.1f} s")
+            line = f"{actions[-1]} actions, {placed} placed, {seconds[-1]:.1f} s"
+            if progress is not None:
+                progress("episode", rep + 1, repeat, line)
+            else:
+                log(f"  episode {rep}: {line}")
     finally:
         env.close()
     return {"episode_s": seconds, "episode_actions": actions}
@@ -722,17 +783,34 @@ THROUGHPUT_SECONDS = 300.0
 
 
 def _train_for(
-    config: Config, seconds: float, folder: Path, log: Callable[[str], None] = lambda _: None
+    config: Config,
+    seconds: float,
+    folder: Path,
+    log: Callable[[str], None] = lambda _: None,
+    progress: ProgressHook | None = None,
+    task: str = "training",
 ) -> tuple[Trainer, float]:
     """Train `config` in `folder` for about `seconds` of wall clock (the run stops after
-    the first episode that ends past it, each logged); the trainer and the seconds."""
+    the first episode that ends past it); the trainer and the seconds.
+
+    Each episode is a line to `log`, or, with `progress`, an update of `task` counted in
+    whole seconds of the budget (a wall-clock budget: its seconds are what is left).
+    """
     trainer = Trainer(config, folder)
     start = time.perf_counter()
+    budget = max(1, round(seconds))
+    if progress is not None:
+        progress(task, 0, budget, "")
 
     def logged(report: EpisodeReport) -> None:
+        elapsed = time.perf_counter() - start
+        if progress is not None:
+            note = f"episode {report.episode}, {report.row['iterations']} iterations"
+            progress(task, min(budget, int(elapsed)), budget, note)
+            return
         log(
             f"  episode {report.episode}: {report.row['iterations']} iterations, "
-            f"{time.perf_counter() - start:.0f} of {seconds:.0f} s"
+            f"{elapsed:.0f} of {seconds:.0f} s"
         )
 
     trainer.run(logged, stop=lambda: time.perf_counter() - start >= seconds)
@@ -740,7 +818,10 @@ def _train_for(
 
 
 def measure_throughput(
-    config: Config, seconds: float, log: Callable[[str], None]
+    config: Config,
+    seconds: float,
+    log: Callable[[str], None],
+    progress: ProgressHook | None = None,
 ) -> dict[str, float]:
     """Training iterations per hour of wall clock, sequential and with actors, in one run.
 
@@ -758,6 +839,9 @@ def measure_throughput(
         wall time the learner waited for the next episode in order) and
         throughput_actor_busy_fraction (the actors' seconds in the episodes learned
         from, over actors x wall time; episodes still in flight at the end not counted).
+
+    Each training episode is a line to `log`, or with `progress` an update of the task
+    `throughput sequential` or `throughput actors` (in seconds of the budget).
     """
     actors = usable_cpus()
     base = config.with_overrides(train={"seed": BENCH_SEED, "episodes": 100_000, "device": "cpu"})
@@ -766,12 +850,16 @@ def measure_throughput(
     try:
         with tempfile.TemporaryDirectory(prefix="gsctl-throughput-") as tmp:
             log(f"throughput: sequential training for {seconds:.0f} s ...")
-            seq, seq_s = _train_for(base, seconds, Path(tmp) / "seq", log)
+            seq, seq_s = _train_for(
+                base, seconds, Path(tmp) / "seq", log, progress, "throughput sequential"
+            )
             seq_iterations, seq_episodes = int(seq.learner.iteration), seq.episode
             log(f"  {seq_iterations} iterations, {seq_episodes} episodes in {seq_s:.0f} s")
             log(f"throughput: {actors} actors and a learner for {seconds:.0f} s ...")
             parallel = base.with_overrides(train={"actors": actors})
-            act, act_s = _train_for(parallel, seconds, Path(tmp) / "act", log)
+            act, act_s = _train_for(
+                parallel, seconds, Path(tmp) / "act", log, progress, "throughput actors"
+            )
             act_iterations, act_episodes = int(act.learner.iteration), act.episode
             log(f"  {act_iterations} updates, {act_episodes} episodes in {act_s:.0f} s")
     finally:
@@ -801,6 +889,7 @@ def _measure_all(
     log: Callable[[str], None],
     parts: frozenset[str] = frozenset(DEFAULT_PARTS),
     throughput_seconds: float = THROUGHPUT_SECONDS,
+    progress: ProgressHook | None = None,
 ) -> None:
     """The measurements of `run_bench` named in `parts`, added to `results`."""
     qnet = build_network(config, dev)
@@ -816,11 +905,11 @@ def _measure_all(
         add_series(results, "train_step_ms", measure_train_step(config, dev, repeat))
         log(f"  {results['train_step_ms']:.1f} ms")
     if "sim" in parts:
-        _measure_sim_parts(results, config, qnet, repeat, log)
+        _measure_sim_parts(results, config, qnet, repeat, log, progress)
     if "memory" in parts:
-        _measure_memory_part(results, config, dev, repeat, log)
+        _measure_memory_part(results, config, dev, repeat, log, progress)
     if "throughput" in parts:
-        results.update(measure_throughput(config, throughput_seconds, log))
+        results.update(measure_throughput(config, throughput_seconds, log, progress))
 
 
 def _measure_sim_parts(
@@ -829,9 +918,10 @@ def _measure_sim_parts(
     qnet: torch.nn.Module,
     repeat: int,
     log: Callable[[str], None],
+    progress: ProgressHook | None = None,
 ) -> None:
     log(f"simulation ({BENCH_OBJECTS} objects) ...")
-    sim = measure_sim(config, repeat, log)
+    sim = measure_sim(config, repeat, log, progress)
     for name, values in sim.items():
         add_series(results, name, values)
     results["sim_action_s"] = (results["sim_grasp_s"] + results["sim_slide_s"]) / 2.0
@@ -840,7 +930,7 @@ def _measure_sim_parts(
     log("episode ...")
     episodes = episode_repeat(repeat)
     results["episode_repeat"] = episodes
-    for name, values in measure_episode(config, qnet, episodes, log).items():
+    for name, values in measure_episode(config, qnet, episodes, log, progress).items():
         add_series(results, name, values)
 
 
@@ -850,10 +940,11 @@ def _measure_memory_part(
     dev: torch.device,
     repeat: int,
     log: Callable[[str], None],
+    progress: ProgressHook | None = None,
 ) -> None:
     pixels = memory_pixels(config)
     log(f"memory: paper network, {pixels} px heightmap, one rotation, fresh processes ...")
-    memory = measure_memory(config, dev, repeat, log)
+    memory = measure_memory(config, dev, repeat, log, progress)
     for name in (
         "memory_efficient_ratio",
         "memory_standard_mb",
@@ -878,6 +969,7 @@ def run_bench(
     log: Callable[[str], None] = print,
     only: Sequence[str] | None = None,
     throughput_seconds: float = THROUGHPUT_SECONDS,
+    progress: ProgressHook | None = None,
 ) -> dict[str, Any]:
     """Run the measurements and return (and optionally write) the results.
 
@@ -886,10 +978,14 @@ def run_bench(
         device: 'cpu', 'cuda' or 'auto' for the network (the simulation is CPU).
         repeat: timed repetitions of each measurement.
         json_path: where to write the results as JSON (atomically), or None.
-        log: receives one progress line per step.
+        log: receives one progress line per step (without `progress`, one per timed
+            action, episode, memory process and training episode too).
         only: groups of BENCH_PARTS to measure (None: DEFAULT_PARTS), e.g. ["decision"]
             for the paper preset on a CPU, whose simulated episode takes many minutes.
         throughput_seconds: wall seconds of each training run of "throughput".
+        progress: told of the long parts' units in place of their lines (tasks
+            `simulation`, `episode`, `memory`, `throughput sequential`, `throughput actors`),
+            or None.
 
     Returns:
         {"preset", "device", "machine", "backbone"} strings and numbers: every SERIES name with its
@@ -921,12 +1017,11 @@ def run_bench(
     }
     log(f"bench {config.preset} on {results['machine']}, device {dev}, {repeat} repetitions")
     try:
-        _measure_all(results, config, dev, repeat, log, parts, throughput_seconds)
+        _measure_all(results, config, dev, repeat, log, parts, throughput_seconds, progress)
     finally:
         torch.set_num_threads(previous)
     if json_path is not None:
         write_json(json_path, results)
-        log(f"wrote {json_path}")
     return results
 
 

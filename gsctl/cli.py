@@ -12,6 +12,7 @@ import json
 import math
 import signal
 import sys
+import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager, nullcontext
 from datetime import datetime
@@ -29,16 +30,20 @@ from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
     Progress,
+    ProgressColumn,
+    Task,
+    TaskID,
     TextColumn,
     TimeElapsedColumn,
     TimeRemainingColumn,
 )
 from rich.table import Table
+from rich.text import Text
 
 from gsctl import __version__
 from gsctl.actors import ray_session, usable_cpus
 from gsctl.agents.rules import describe_rules
-from gsctl.bench import bench_table, run_bench
+from gsctl.bench import ProgressHook, bench_table, run_bench
 from gsctl.checkpoints import DEFAULT_CHECKPOINT, ship_checkpoint
 from gsctl.compare import VARIANTS, plan_compare, plan_table, run_compare
 from gsctl.config import (
@@ -504,6 +509,67 @@ def _episode_progress(
         yield lambda row: progress.advance(task)
 
 
+class _TimeLeftColumn(ProgressColumn):
+    """Time left at the mean pace of the task's units so far, counted down between them.
+
+    Rich's own estimate averages over the last 30 s only, and shows none when a unit (a
+    training episode, a long evaluation episode) takes longer; this is the estimate of
+    the plain lines instead (`ProgressLines`).
+    """
+
+    def render(self, task: Task) -> Text:
+        """`M:SS left`, or `-:-- left` before the first unit is done."""
+        at, left = task.fields.get("left") or (0.0, None)
+        if task.finished:
+            text = clock(0)
+        elif left is None:
+            text = "-:--"
+        else:
+            text = clock(max(0.0, left - (time.monotonic() - at)))
+        return Text(f"{text} left", style="progress.remaining")
+
+
+@contextmanager
+def _work_progress(quiet: bool) -> Iterator[tuple[Callable[[str], None], ProgressHook | None]]:
+    """The `log` and `progress` of a long command's library function (compare, bench,
+    pretrain): on a terminal, the log's lines above one bar per task (done / total,
+    elapsed, time left, a note on the last unit); otherwise the log alone, to which the
+    library then writes a plain line per finished unit (a log, a pipe, nohup); with
+    `quiet`, nothing."""
+    if quiet:
+        yield (lambda line: None), None
+        return
+    if not sys.stdout.isatty():
+        yield _log, None
+        return
+    columns = (
+        TextColumn("{task.fields[name]}", style="bold", markup=False),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        _TimeLeftColumn(),
+        TextColumn("{task.description}", markup=False),
+    )
+    with Progress(*columns, console=console) as bar:
+        tasks: dict[str, tuple[TaskID, float, int]] = {}
+
+        def advance(task: str, done: int, total: int, note: str) -> None:
+            now = time.monotonic()
+            if task not in tasks:
+                # A continued run starts part done: its pace counts from here.
+                tasks[task] = (
+                    bar.add_task(note, total=total, completed=done, name=task),
+                    now,
+                    done,
+                )
+            task_id, start, first = tasks[task]
+            pace = (now - start) / (done - first) if done > first else None
+            left = (now, pace * (total - done) if pace is not None else None)
+            bar.update(task_id, completed=done, total=total, description=note, left=left)
+
+        yield _log, advance
+
+
 def _evaluate(
     spec: PolicySpec,
     jobs: list[Any],
@@ -722,6 +788,7 @@ def compare(
     rules: RulesOption = None,
     address: AddressOption = None,
     feed: FeedOption = None,
+    quiet: QuietOption = False,
 ) -> None:
     """Train and evaluate variants side by side (G&S, baseline, ResNet, ablations)."""
     with user_errors():
@@ -743,21 +810,23 @@ def compare(
             )
             console.print(plan_table(learned, config, folder))
             return
-        table = run_compare(
-            variants,
-            config,
-            episodes=episodes,
-            eval_episodes=eval_episodes,
-            seed=seed,
-            out=folder,
-            from_runs=list(from_runs or []),
-            pretrained=str(pretrained) if pretrained else "",
-            jobs=jobs,
-            log=_log,
-            evaluate_variants=not no_eval,
-            address=address,
-            pretrained_resnet=str(pretrained_resnet) if pretrained_resnet else "",
-        )
+        with _work_progress(quiet) as (log, progress):
+            table = run_compare(
+                variants,
+                config,
+                episodes=episodes,
+                eval_episodes=eval_episodes,
+                seed=seed,
+                out=folder,
+                from_runs=list(from_runs or []),
+                pretrained=str(pretrained) if pretrained else "",
+                jobs=jobs,
+                log=log,
+                evaluate_variants=not no_eval,
+                address=address,
+                pretrained_resnet=str(pretrained_resnet) if pretrained_resnet else "",
+                progress=progress,
+            )
         console.print(table)
         console.print(f"wrote {folder}")
 
@@ -803,22 +872,27 @@ def bench(
         float,
         typer.Option(min=10.0, help="Wall seconds of each training run of --only throughput."),
     ] = 300.0,
+    quiet: QuietOption = False,
 ) -> None:
     """Measure decision, training-step and simulation speed, and the optimisation ratios."""
     with user_errors():
         config = preset(preset_name.value)
         if backbone is not None:
             config = config.with_overrides(model={"backbone": checked_backbone(backbone)})
-        results = run_bench(
-            config,
-            device=device,
-            repeat=repeat,
-            json_path=json_path,
-            log=_log,
-            only=only,
-            throughput_seconds=seconds,
-        )
+        with _work_progress(quiet) as (log, progress):
+            results = run_bench(
+                config,
+                device=device,
+                repeat=repeat,
+                json_path=json_path,
+                log=log,
+                only=only,
+                throughput_seconds=seconds,
+                progress=progress,
+            )
         console.print(bench_table(results))
+        if json_path is not None:
+            console.print(f"wrote {json_path}")
 
 
 @app.command()
@@ -881,24 +955,27 @@ def pretrain(
     ] = None,
     threads: Annotated[int | None, typer.Option(min=1, help="CPU threads for torch.")] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace an existing FILE.")] = False,
+    quiet: QuietOption = False,
 ) -> None:
     """Pretrain a CPU trunk on rendered heightmaps; the file loads with --pretrained."""
     if threads is not None:
         torch.set_num_threads(threads)
     with user_errors():
-        card = run_pretrain(
-            backbone,
-            out,
-            preset_name.value,
-            samples=samples,
-            heldout=heldout,
-            epochs=epochs,
-            seed=seed,
-            force=force,
-            data=data,
-            command=_command_line(),
-            log=_log,
-        )
+        with _work_progress(quiet) as (log, progress):
+            card = run_pretrain(
+                backbone,
+                out,
+                preset_name.value,
+                samples=samples,
+                heldout=heldout,
+                epochs=epochs,
+                seed=seed,
+                force=force,
+                data=data,
+                command=_command_line(),
+                log=log,
+                progress=progress,
+            )
         console.print(f"wrote {out} and {card}")
 
 

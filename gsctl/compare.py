@@ -64,7 +64,7 @@ from rich.table import Table
 
 from gsctl.actors import ray_session
 from gsctl.agents.rules import parse_rules
-from gsctl.bench import available_cores
+from gsctl.bench import ProgressHook, available_cores
 from gsctl.config import CATEGORIES, Config, ConfigError
 from gsctl.errors import GsctlError
 from gsctl.evaluation import (
@@ -430,21 +430,35 @@ def _train(
     run_dir: Path,
     resume: bool,
     report: Callable[[str], None],
+    progress: ProgressHook | None = None,
 ) -> int:
-    """Train (or continue) one variant's run; returns its episodes."""
+    """Train (or continue) one variant's run; returns its episodes.
+
+    Args:
+        variant: its name.
+        config: the configuration it trains with.
+        run_dir: its run folder.
+        resume: continue the run in `run_dir`.
+        report: receives the trainer's lines and, without `progress`, a line about every
+            tenth of the run.
+        progress: told of every episode (task `train <variant>`), or None.
+    """
     total = config.train.episodes
     every = max(1, math.ceil(total / LOG_FRACTION))
     trainer = Trainer(config, run_dir, resume=resume, episodes=total if resume else None)
     trainer.log = lambda line: report(f"  {variant}: {line}")
+    task = f"train {variant}"
 
-    def on_episode(progress: Any) -> None:
-        done = progress.episode + 1
-        if done % every == 0 or done == total:
-            report(
-                f"  {variant}: episode {done}/{total}, success {progress.running_success:.3f} "
-                f"grasp {progress.running_grasp:.3f} (last {RUNNING_WINDOW})"
-            )
+    def on_episode(episode: Any) -> None:
+        done = episode.episode + 1
+        rates = f"success {episode.running_success:.3f} grasp {episode.running_grasp:.3f}"
+        if progress is not None:
+            progress(task, done, total, f"{rates} (last {RUNNING_WINDOW})")
+        elif done % every == 0 or done == total:
+            report(f"  {variant}: episode {done}/{total}, {rates} (last {RUNNING_WINDOW})")
 
+    if progress is not None:
+        progress(task, trainer.episode, total, "")
     try:
         return trainer.run(on_episode)
     except TrainingInterrupted as stop:
@@ -455,18 +469,44 @@ def _train(
 
 
 def _train_worker(
-    variant: str, config: Config, run_dir: Path, resume: bool, threads: int, lines: Queue
+    variant: str,
+    config: Config,
+    run_dir: Path,
+    resume: bool,
+    threads: int,
+    lines: Queue,
+    updates: bool = False,
 ) -> tuple[str, int]:
-    """One variant's training in a Ray worker process; progress lines go to the queue."""
+    """One variant's training in a Ray worker process. Its lines go to the queue as
+    strings and, with `updates`, its progress as (task, done, total, note) tuples: the
+    parent's progress callable cannot be sent to another process."""
     torch.set_num_threads(threads)
-    return variant, _train(variant, config, run_dir, resume, lines.put)
+
+    def progress(task: str, done: int, total: int, note: str) -> None:
+        lines.put((task, done, total, note))
+
+    chosen = progress if updates else None
+    return variant, _train(variant, config, run_dir, resume, lines.put, chosen)
 
 
 def train_variants(
-    to_train: Sequence[Learned], jobs: int, log: Callable[[str], None], address: str | None = None
+    to_train: Sequence[Learned],
+    jobs: int,
+    log: Callable[[str], None],
+    address: str | None = None,
+    progress: ProgressHook | None = None,
 ) -> None:
     """Train (or continue) the runs, up to `jobs` at a time as Ray tasks (on a local Ray
-    instance, or on the cluster at `address`)."""
+    instance, or on the cluster at `address`).
+
+    Args:
+        to_train: the runs.
+        jobs: runs trained at a time.
+        log: receives what starts and ends, and (without `progress`) a line about every
+            tenth of each run.
+        address: the Ray cluster of the parallel runs (None: a local instance).
+        progress: told of every training episode (one task per variant), or None.
+    """
     resume = {item.variant: _check_existing(item) for item in to_train}
     for item in to_train:
         if resume[item.variant]:
@@ -477,28 +517,43 @@ def train_variants(
         log(f"{action} {item.variant} ({describe(item.config)}) in {item.run_dir}")
     if jobs <= 1 or len(to_train) <= 1:
         for item in to_train:
-            _train(item.variant, item.config, item.run_dir, resume[item.variant], log)
+            _train(item.variant, item.config, item.run_dir, resume[item.variant], log, progress)
         return
     workers = min(jobs, len(to_train))
     threads = max(1, available_cores() // workers)
     with ray_session(address, workers):
         lines = Queue()
         task = ray.remote(num_cpus=1)(_train_worker)
+        updates = progress is not None
         pending = [
             task.remote(
-                item.variant, item.config, item.run_dir, resume[item.variant], threads, lines
+                item.variant,
+                item.config,
+                item.run_dir,
+                resume[item.variant],
+                threads,
+                lines,
+                updates,
             )
             for item in to_train
         ]
+
+        def deliver(message: str | tuple[str, int, int, str]) -> None:
+            if isinstance(message, tuple):
+                if progress is not None:
+                    progress(*message)
+            else:
+                log(message)
+
         while pending:
             with contextlib.suppress(Empty):
-                log(lines.get(timeout=POLL_S))
+                deliver(lines.get(timeout=POLL_S))
             done, pending = ray.wait(pending, num_returns=len(pending), timeout=0)
             for ref in done:
                 variant, episodes = ray.get(ref)
                 log(f"  {variant}: done, {episodes} episodes")
         while not lines.empty():
-            log(lines.get())
+            deliver(lines.get())
 
 
 def _number(value: Any) -> float:
@@ -724,6 +779,27 @@ def plan_table(learned: Sequence[Learned], config: Config, out: Path) -> Table:
     return table
 
 
+def _evaluation_progress(
+    variant: str, total: int, log: Callable[[str], None], progress: ProgressHook | None
+) -> Callable[[Mapping[str, Any]], None]:
+    """What to call with each of a variant's finished evaluation rows: `progress` (task
+    `evaluate <variant>`) when given, else a plain line per episode to `log`."""
+    if progress is None:
+        return ProgressLines(f"  {variant}", total, log)
+    task = f"evaluate {variant}"
+    progress(task, 0, total, "")
+    done = 0
+
+    def on_row(row: Mapping[str, Any]) -> None:
+        nonlocal done
+        done += 1
+        where = row["scenario"] or row["category"]
+        note = f"{where}: placed {row['placed']}/{row['objects']} in {row['actions']} actions"
+        progress(task, done, total, note)
+
+    return on_row
+
+
 def run_compare(
     variants: list[str],
     config: Config,
@@ -739,6 +815,7 @@ def run_compare(
     evaluate_variants: bool = True,
     address: str | None = None,
     pretrained_resnet: str = "",
+    progress: ProgressHook | None = None,
 ) -> Table:
     """Train the learned variants, evaluate every variant, write the comparison files.
 
@@ -754,13 +831,16 @@ def run_compare(
         pretrained: trunk weights for the DenseNet-style trunk of PRETRAINED_VARIANTS
             ('' for none).
         jobs: variants trained (and evaluation processes run) in parallel.
-        log: receives progress lines.
+        log: receives progress lines (without `progress`, a line about every tenth of
+            each training run and one per evaluation episode).
         categories: evaluation categories (default gsctl.config.CATEGORIES).
         evaluate_variants: False compares training only: no evaluation, no table.csv,
             and the floors (which do not train) are left out.
         address: the Ray cluster that trains and evaluates in parallel (None: a local
             Ray instance, when `jobs` > 1).
         pretrained_resnet: trunk weights for the ResNet-style trunk of resnet ('' for none).
+        progress: told of every training and evaluation episode (tasks `train <variant>`
+            and `evaluate <variant>`) in place of those lines, or None.
 
     Returns:
         A rich table, variant x category: success rate / grasp success (without
@@ -779,7 +859,7 @@ def run_compare(
     learned = plan_compare(
         names, config, episodes, seed, out, from_runs, pretrained, log, pretrained_resnet
     )
-    train_variants([item for item in learned if not item.reused], jobs, log, address)
+    train_variants([item for item in learned if not item.reused], jobs, log, address, progress)
 
     curves = write_curves(out, learned)
     training = training_rows(curves, {item.variant: item.run_dir for item in learned})
@@ -828,8 +908,8 @@ def run_compare(
                 checkpoint=str(checkpoint),
             )
         log(f"evaluating {variant}: {len(episode_jobs)} episodes (seed {eval_seed})")
-        lines = ProgressLines(f"  {variant}", len(episode_jobs), log)
-        rows = evaluate(spec, episode_jobs, workers=jobs, progress=lines, address=address)
+        on_row = _evaluation_progress(variant, len(episode_jobs), log, progress)
+        rows = evaluate(spec, episode_jobs, workers=jobs, progress=on_row, address=address)
         summary = write_results(out / "eval" / variant, rows, chosen)
         summaries[variant] = summary
         trained = _episodes_done(item.run_dir) if item is not None else 0

@@ -402,9 +402,10 @@ class TrainConfig:
     updates_per_step: int = 1
     """Learner updates per collected transition: the first trains on the new transition
     plus k replayed ones (the paper's step), each further one on k + 1 replayed ones."""
-    publish_every: int = 20
-    """Learner updates between two publications of the weights to the actors (about one
-    10-object episode); an actor plays each episode with the weights it started it with."""
+    publish_every: int = 1
+    """Learner updates between two publications of the weights to the actors; an actor
+    loads the latest before each decision, so its next actions know what its last ones
+    taught the learner, as in the sequential loop."""
 
 
 @dataclass(frozen=True)

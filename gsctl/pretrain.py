@@ -38,7 +38,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -55,6 +55,9 @@ from gsctl.model.qnet import UINT8_MAX
 from gsctl.results import atomic_write_text, atomic_write_with
 from gsctl.sim.pretrain_data import PretrainSamples, render_samples
 from gsctl.sim.shape_geometry import SHAPE_NAMES
+
+if TYPE_CHECKING:
+    from gsctl.bench import ProgressHook
 
 PRETRAIN_BACKBONES: tuple[str, ...] = ("dense_lite", "res_lite")
 """Trunks `gsctl pretrain` trains (the paper-size trunks take the published ImageNet files)."""
@@ -185,6 +188,7 @@ def train_trunk(
     epochs: int,
     seed: int,
     log: Callable[[str], None] = lambda line: None,
+    progress: ProgressHook | None = None,
 ) -> tuple[dict[str, Tensor], HeldOut, float]:
     """Pretrain one trunk on `train`; measure it on `heldout` after every epoch.
 
@@ -195,7 +199,9 @@ def train_trunk(
         model: the preset's model settings (width, normalisation).
         epochs: passes over `train`.
         seed: seeds the initial weights and the batch order.
-        log: receives one line per epoch.
+        log: receives one line per epoch, unless `progress` is given.
+        progress: told of every optimiser step of all epochs (task `train`), the last
+            finished epoch's figures as its note; or None.
 
     Returns:
         The trunk's state dict (CPU tensors), the held-out figures after the last epoch,
@@ -210,6 +216,11 @@ def train_trunk(
     labels = torch.from_numpy(train.shape)
     targets = torch.from_numpy(train.object_height / HEIGHT_UNIT_M)
     figures, loss_mean = evaluate_net(net, heldout, model), math.nan
+    # Counted in optimiser steps, not epochs: an epoch of the default data can take
+    # minutes, too long a unit for an estimate of the time left.
+    step, last = 0, ""  # last: the figures after the previous epoch, for the note
+    if progress is not None:
+        progress("train", step, steps, "")
     for epoch in range(epochs):
         net.train()
         losses = []
@@ -224,12 +235,20 @@ def train_trunk(
             optimizer.step()
             schedule.step()
             losses.append(float(loss.detach()))
+            step += 1
+            if progress is not None:
+                progress("train", step, steps, f"epoch {epoch + 1}/{epochs}{last}")
         loss_mean = float(np.mean(losses)) if losses else math.nan
         figures = evaluate_net(net, heldout, model)
-        log(
+        line = (
             f"epoch {epoch + 1}/{epochs}: loss {loss_mean:.4f}, held-out accuracy "
             f"{figures.accuracy:.3f}, height error {figures.height_mae_m * 1000:.2f} mm"
         )
+        if progress is not None:
+            progress("train", step, steps, line)
+            last = f" (after {line})"
+        else:
+            log(line)
     state = {key: value.detach().cpu().clone() for key, value in net.trunk.state_dict().items()}
     return state, figures, loss_mean
 
@@ -291,6 +310,25 @@ def _load_data(path: Path, meta: dict[str, Any]) -> dict[str, PretrainSamples]:
     return sets
 
 
+def _render_progress(
+    split: str, count: int, log: Callable[[str], None], progress: ProgressHook | None
+) -> Callable[[int], None]:
+    """What `render_samples` calls with the samples done: `progress` (task `render
+    <split>`, told here that it starts) when given, else `log` about every tenth."""
+    every = max(1, count // 10)
+    task = f"render {split}"
+    if progress is not None:
+        progress(task, 0, count, "")
+
+    def rendered(done: int) -> None:
+        if progress is not None:
+            progress(task, done, count, "")
+        elif done % every == 0 or done == count:
+            log(f"rendering {split} samples: {done}/{count}")
+
+    return rendered
+
+
 def pretraining_data(
     config: Config,
     samples: int,
@@ -298,22 +336,30 @@ def pretraining_data(
     seed: int,
     data: Path | None,
     log: Callable[[str], None],
+    progress: ProgressHook | None = None,
 ) -> dict[str, PretrainSamples]:
     """The training and held-out samples: read from `data` when it holds them, else
-    rendered (and then written to `data`, when given)."""
+    rendered (and then written to `data`, when given).
+
+    Args:
+        config: the preset whose work cell renders them.
+        samples: training samples.
+        heldout: held-out samples.
+        seed: seed of the data.
+        data: the .npz file to read, or to write when absent; None for neither.
+        log: receives what is read and written and, without `progress`, a line about
+            every tenth of each split rendered.
+        progress: told of every rendered sample (tasks `render train`, `render heldout`),
+            or None.
+    """
     meta = _data_meta(config, samples, heldout, seed)
     if data is not None and Path(data).is_file():
         log(f"reading {samples} + {heldout} samples from {data}")
         return _load_data(Path(data), meta)
     sets = {}
     for split, count in (("train", samples), ("heldout", heldout)):
-        every = max(1, count // 10)
-
-        def progress(done: int, split: str = split, count: int = count, every: int = every) -> None:
-            if done % every == 0 or done == count:
-                log(f"rendering {split} samples: {done}/{count}")
-
-        sets[split] = render_samples(config, count, seed, split, progress)
+        rendered = _render_progress(split, count, log, progress)
+        sets[split] = render_samples(config, count, seed, split, rendered)
     if data is not None:
         _save_data(Path(data), meta, sets)
         log(f"wrote the samples to {data}")
@@ -332,6 +378,7 @@ def run_pretrain(
     data: Path | None = None,
     command: str = "",
     log: Callable[[str], None] = lambda line: None,
+    progress: ProgressHook | None = None,
 ) -> Path:
     """Render the data, pretrain the trunk, write FILE and its card; returns the card's path.
 
@@ -346,7 +393,10 @@ def run_pretrain(
         force: replace an existing `out` or card.
         data: an .npz file of rendered samples to reuse, or to write when it is absent.
         command: the command line, for the card.
-        log: receives progress lines.
+        log: receives progress lines (without `progress`, a line about every tenth of
+            each split rendered and one per epoch).
+        progress: told of every rendered sample and every optimiser step in place of
+            those lines (see `pretraining_data` and `train_trunk`), or None.
 
     Raises:
         PretrainError: an unknown trunk, sizes below 1, an existing output without `force`,
@@ -369,10 +419,10 @@ def run_pretrain(
     config = preset(preset_name)
     model = config.model
     started = time.perf_counter()
-    sets = pretraining_data(config, samples, heldout, seed, data, log)
+    sets = pretraining_data(config, samples, heldout, seed, data, log, progress)
     data_s = time.perf_counter() - started
     state, figures, loss = train_trunk(
-        sets["train"], sets["heldout"], backbone, model, epochs, seed, log
+        sets["train"], sets["heldout"], backbone, model, epochs, seed, log, progress
     )
     train_s = time.perf_counter() - started - data_s
     mean_height = float(sets["train"].object_height.mean())

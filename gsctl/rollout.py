@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import time
 import zlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Generator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -144,6 +144,29 @@ def run_episode(
         rng: the policy's random stream.
         hooks: called after the reset, before and after every action, in order.
     """
+    events = episode_events(env, policy, seed, options, rng, hooks)
+    while True:
+        try:
+            next(events)
+        except StopIteration as end:
+            return end.value
+
+
+def episode_events(
+    env: GraspSlideEnv,
+    policy: Policy,
+    seed: int,
+    options: Mapping[str, Any],
+    rng: np.random.Generator,
+    hooks: Sequence[EpisodeHook] = (),
+) -> Generator[Decision | Step, None, EpisodeResult]:
+    """`run_episode`'s loop as a generator, for callers that act between its events.
+
+    Yields each Decision (after the hooks' `on_decision`, before the action runs) and
+    each Step (after the hooks' `on_step`); returns the EpisodeResult. An actor sends a
+    step away as soon as the decision on its next state is known, while the next action
+    is still to be simulated.
+    """
     start = time.perf_counter()
     obs, info = env.reset(seed=seed, options=dict(options))
     objects = int(info["objects"])
@@ -156,6 +179,7 @@ def run_episode(
         decision = policy.act(obs, rng)
         for hook in hooks:
             hook.on_decision(env, len(outcomes), decision)
+        yield decision
         next_obs, reward, terminated, truncated, info = env.step(decision.action)
         outcome = outcome_of(decision.action.kind, info)
         outcomes.append(outcome)
@@ -173,6 +197,7 @@ def run_episode(
         )
         for hook in hooks:
             hook.on_step(env, policy, step)
+        yield step
         obs = next_obs
         if terminated or truncated:
             break

@@ -37,20 +37,21 @@ import signal
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import ray
 import torch
 
+from gsctl.actions import Outcome
 from gsctl.actors import (
+    ActorEvent,
     ActorPool,
-    PlayedEpisode,
+    EpisodeEnd,
     PlayedStep,
     checked_actors,
     ray_session,
@@ -408,39 +409,43 @@ class Trainer(EpisodeHook):
 
     def on_step(self, env: GraspSlideEnv, policy: Policy, step: Step) -> None:
         """The learner's update on the step's transition, and its steps.csv row."""
-        version = int(self.learner.iteration)
-        self._train_on(PlayedStep.of(step, self.config.rewards), step.index, "", version)
+        # The decision was made on the weights before this step's update.
+        played = PlayedStep.of(step, self.config.rewards, int(self.learner.iteration))
+        loss, row = self._train_on(played, step.index, self.episode, self.epsilon, "")
+        self.losses.append(loss)
+        self._log_step(row)
 
-    def _train_on(self, step: PlayedStep, index: int, actor: int | str, version: int) -> None:
-        """`updates_per_step` learner updates for one transition, and its steps.csv row."""
+    def _train_on(
+        self, step: PlayedStep, index: int, episode: int, epsilon: float, actor: int | str
+    ) -> tuple[float, dict[str, Any]]:
+        """`updates_per_step` learner updates for one transition; the first update's loss
+        and the transition's steps.csv row."""
         progress = self.episode / max(1, self.config.train.episodes)
         loss = float(self.learner.update(step.transition, progress, step.future))
         for _ in range(self.config.train.updates_per_step - 1):
             self.learner.update(None, progress)
-        self.losses.append(loss)
         action, outcome = step.transition.action, step.outcome
-        self._log_step(
-            {
-                "episode": self.episode,
-                "step": index,
-                "action": action.name,
-                "rotation": action.rotation,
-                "row": action.row,
-                "col": action.col,
-                "q_value": step.q_value,
-                "reward": step.transition.reward,
-                "grasped": outcome.grasped,
-                "placed": outcome.placed,
-                "changed": outcome.changed,
-                "epsilon": self.epsilon,
-                "loss": loss,
-                "explored": step.explored,
-                "iteration": int(self.learner.iteration),
-                "reason": outcome.reason,
-                "actor": actor,
-                "weights_version": version,
-            }
-        )
+        row = {
+            "episode": episode,
+            "step": index,
+            "action": action.name,
+            "rotation": action.rotation,
+            "row": action.row,
+            "col": action.col,
+            "q_value": step.q_value,
+            "reward": step.transition.reward,
+            "grasped": outcome.grasped,
+            "placed": outcome.placed,
+            "changed": outcome.changed,
+            "epsilon": epsilon,
+            "loss": loss,
+            "explored": step.explored,
+            "iteration": int(self.learner.iteration),
+            "reason": outcome.reason,
+            "actor": actor,
+            "weights_version": step.weights_version,
+        }
+        return loss, row
 
     def _log_step(self, row: dict[str, Any]) -> None:
         """Write a steps.csv row and show it to the views."""
@@ -449,10 +454,16 @@ class Trainer(EpisodeHook):
             view.step(row)
 
     def _finish_episode(
-        self, row: dict[str, Any], on_episode: Callable[[EpisodeReport], None] | None
+        self,
+        row: dict[str, Any],
+        on_episode: Callable[[EpisodeReport], None] | None,
+        steps: Sequence[dict[str, Any]] = (),
     ) -> None:
-        """Log a finished episode, count it and save the checkpoint."""
+        """Log a finished episode (and `steps`, its steps.csv rows not yet written), count
+        it and save the checkpoint."""
         with deferred_interrupts():
+            for step in steps:
+                self._log_step(step)
             self.episodes_log.write(row)
             self.history.append(
                 {"success_rate": row["success_rate"], "grasp_success": row["grasp_success"]}
@@ -585,10 +596,10 @@ class Trainer(EpisodeHook):
         finally:
             self.env.close()
 
-    def _publish(self) -> tuple[Any, int]:
-        """The weights as a Ray object for the actors, and their version (update count)."""
+    def _publish(self, pool: ActorPool) -> None:
+        """The learner's weights to the actors, as version `learner.iteration`."""
         weights = {k: v.detach().cpu() for k, v in self.learner.qnet.state_dict().items()}
-        return ray.put(weights), int(self.learner.iteration)
+        pool.publish(weights, int(self.learner.iteration))
 
     def _run_with_actors(
         self,
@@ -596,74 +607,88 @@ class Trainer(EpisodeHook):
         address: str | None,
         stop: Callable[[], bool] | None,
     ) -> None:
-        """Actors play the episodes in order; this process learns from each in order."""
+        """Actors play the episodes; this process trains on every transition as it
+        arrives and logs the episodes in order (see gsctl.actors)."""
         cfg = self.config
         total = cfg.train.episodes
         actors = checked_actors(cfg.train.actors, address)
         started = time.perf_counter()
         with ray_session(address, usable_cpus()):
             pool = ActorPool(cfg, actors)
-            published = self._publish()
+            self._publish(pool)
             handed_out = self.episode
-            finished: dict[int, PlayedEpisode] = {}
+            flights: dict[int, _InFlight] = {}
+            ended: dict[int, tuple[_InFlight, ActorEvent]] = {}
 
-            def keep_actors_busy() -> None:
-                # Collect what has finished and give every idle actor the next episode, so
-                # no actor waits while the learner trains.
+            def hand_out() -> None:
                 nonlocal handed_out
-                for played in pool.poll():
-                    finished[played.episode] = played
                 while pool.idle and handed_out < total:
                     seed = episode_seed(cfg.train.seed, TRAIN_CATEGORY, handed_out)
-                    options = training_reset_options(cfg, seed)
-                    pool.start(handed_out, seed, options, epsilon_for(cfg, handed_out), *published)
+                    epsilon = epsilon_for(cfg, handed_out)
+                    pool.start(handed_out, seed, training_reset_options(cfg, seed), epsilon)
+                    flights[handed_out] = _InFlight(epsilon)
                     handed_out += 1
 
             try:
                 clock = time.perf_counter()
-                stopped = False
-                while self.episode < total and not stopped:
-                    keep_actors_busy()
-                    if self.episode not in finished:
-                        waiting = time.perf_counter()
-                        played = pool.next_finished()
-                        self.waited_s += time.perf_counter() - waiting
-                        finished[played.episode] = played
-                        continue
-                    row = self._learn_from(finished.pop(self.episode), keep_actors_busy)
-                    now = time.perf_counter()
-                    self.wall_s += now - clock
-                    clock = now
-                    self._finish_episode(row, on_episode)
-                    if self.learner.iteration - published[1] >= cfg.train.publish_every:
-                        published = self._publish()
-                    stopped = stop is not None and stop()
+                while self.episode < total:
+                    hand_out()
+                    waiting = time.perf_counter()
+                    events = pool.poll(timeout=None)
+                    self.waited_s += time.perf_counter() - waiting
+                    for event in events:
+                        flight = flights[event.episode]
+                        if event.item is None:  # its actor died: the episode starts again
+                            flights[event.episode] = _InFlight(flight.epsilon)
+                        elif isinstance(event.item, EpisodeEnd):
+                            ended[event.episode] = (flights.pop(event.episode), event)
+                            self.played_s += event.item.wall_s
+                            hand_out()  # its actor is idle: give it work before training
+                        else:
+                            self._train_in_flight(flight, event)
+                            if self.learner.iteration - pool.version >= cfg.train.publish_every:
+                                self._publish(pool)
+                    stopped = False
+                    while self.episode in ended and not stopped:
+                        flight, event = ended.pop(self.episode)
+                        now = time.perf_counter()
+                        self.wall_s += now - clock
+                        clock = now
+                        row = self._episode_row(flight, event)
+                        self._finish_episode(row, on_episode, flight.rows)
+                        stopped = stop is not None and stop()
                     self.actors_wall_s = time.perf_counter() - started
+                    if stopped:
+                        break
             finally:
                 pool.close()
 
-    def _learn_from(
-        self, played: PlayedEpisode, between: Callable[[], None] | None = None
-    ) -> dict[str, Any]:
-        """Train on every transition of an actor's episode (calling `between` after each);
-        its episodes.csv row."""
-        self.epsilon = epsilon_for(self.config, played.episode)
-        self.losses = []
-        self.played_s += played.wall_s
-        for index, step in enumerate(played.steps):
-            self._train_on(step, index, played.actor, played.weights_version)
-            if between is not None:
-                between()
-        metrics = episode_metrics(played.objects, [step.outcome for step in played.steps])
+    def _train_in_flight(self, flight: _InFlight, event: ActorEvent) -> None:
+        """Train on a step of an episode in flight; keep its row for the episode's end."""
+        step = event.item
+        assert isinstance(step, PlayedStep)
+        index = len(flight.outcomes)
+        loss, row = self._train_on(step, index, event.episode, flight.epsilon, event.actor)
+        if not flight.rows:
+            flight.weights_version = step.weights_version
+        flight.rows.append(row)
+        flight.outcomes.append(step.outcome)
+        flight.losses.append(loss)
+
+    def _episode_row(self, flight: _InFlight, event: ActorEvent) -> dict[str, Any]:
+        """The episodes.csv row of an episode an actor has ended."""
+        end = event.item
+        assert isinstance(end, EpisodeEnd)
+        metrics = episode_metrics(end.objects, flight.outcomes)
         return {
-            "episode": played.episode,
+            "episode": event.episode,
             **{k: metrics[k] for k in EPISODE_COLUMNS if k in metrics},
-            "epsilon": self.epsilon,
-            "wall_s": played.wall_s,
-            "iterations": int(self.learner.iteration),
-            "loss_mean": float(np.mean(self.losses)) if self.losses else float("nan"),
-            "actor": played.actor,
-            "weights_version": played.weights_version,
+            "epsilon": flight.epsilon,
+            "wall_s": end.wall_s,
+            "iterations": int(flight.rows[-1]["iteration"]) if flight.rows else "",
+            "loss_mean": float(np.mean(flight.losses)) if flight.losses else float("nan"),
+            "actor": event.actor,
+            "weights_version": flight.weights_version,
         }
 
     def _report(self, row: dict[str, Any]) -> EpisodeReport:
@@ -676,6 +701,22 @@ class Trainer(EpisodeHook):
             running_success=float(np.mean(sr)) if sr else float("nan"),
             running_grasp=float(np.mean(gs)) if gs else float("nan"),
         )
+
+
+@dataclass
+class _InFlight:
+    """What the learner keeps of an episode an actor is playing."""
+
+    epsilon: float
+    """Its exploration probability."""
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    """steps.csv rows of the steps trained on, written when the episode is."""
+    outcomes: list[Outcome] = field(default_factory=list)
+    """Outcome of every step trained on."""
+    losses: list[float] = field(default_factory=list)
+    """Update loss of every step trained on."""
+    weights_version: int = -1
+    """The weights' version of its first action."""
 
 
 class _Demonstrations(EpisodeHook):

@@ -15,13 +15,27 @@ import pytest
 import ray
 
 from gsctl.actions import GRASP, Action, Outcome
-from gsctl.actors import ActorPool, _Collector, checked_actors, ray_session, usable_cpus
+from gsctl.actors import (
+    ActorPool,
+    EpisodeEnd,
+    PlayedStep,
+    checked_actors,
+    played_steps,
+    ray_session,
+    usable_cpus,
+)
 from gsctl.agents.policy import Decision
 from gsctl.bench import measure_throughput
 from gsctl.checkpoints import load_checkpoint
 from gsctl.config import smoke
 from gsctl.results import read_csv
-from gsctl.rollout import TRAIN_CATEGORY, Step, episode_seed, training_reset_options
+from gsctl.rollout import (
+    TRAIN_CATEGORY,
+    EpisodeResult,
+    Step,
+    episode_seed,
+    training_reset_options,
+)
 from gsctl.training import Trainer
 
 
@@ -32,46 +46,87 @@ def local_ray():
         yield
 
 
-def check_logs(run: Path, episodes: int, updates_per_step: int = 1) -> list[dict[str, str]]:
-    """Every episode once, in order, every action once, counters continuous; the rows."""
+def check_logs(
+    run: Path, episodes: int, updates_per_step: int = 1, crashed: bool = False
+) -> list[dict[str, str]]:
+    """Every episode once, in order, every action once, each update on one row; the rows.
+
+    With actors the rows of two episodes interleave in the learner's update count, and
+    after a crash the updates on the first attempt of an episode then in flight have no
+    row (`crashed`): the counts are then unique and increasing within each episode only.
+    """
     rows = read_csv(run / "episodes.csv")
     steps = read_csv(run / "steps.csv")
     assert [int(r["episode"]) for r in rows] == list(range(episodes))
     keys = [(int(r["episode"]), int(r["step"])) for r in steps]
+    assert keys == sorted(keys), "steps.csv out of episode order"
     assert len(keys) == len(set(keys)), "duplicated steps"
     for row in rows:
-        mine = sorted(s for e, s in keys if e == int(row["episode"]))
+        mine = [s for e, s in keys if e == int(row["episode"])]
         assert mine == list(range(int(row["actions"]))), f"gap in episode {row['episode']}"
     iterations = [int(r["iteration"]) for r in steps]
-    assert iterations == [updates_per_step * i for i in range(1, len(steps) + 1)]
+    assert all(i % updates_per_step == 0 for i in iterations)
+    if crashed:
+        assert len(set(iterations)) == len(iterations)
+        for row in rows:
+            mine = [int(s["iteration"]) for s in steps if s["episode"] == row["episode"]]
+            assert mine == sorted(mine)
+    else:
+        expected = [updates_per_step * i for i in range(1, len(steps) + 1)]
+        assert sorted(iterations) == expected
     return rows
 
 
-def _played(collector: _Collector, values: list[float], terminated: bool) -> list:
-    """Feed `collector` one step per value, each decided on the last one's next state."""
+def _events(values: list[float], terminated: bool):
+    """An episode loop's events, one decision per value, each on the last step's next
+    state; returns its EpisodeResult."""
     rng = np.random.default_rng(0)
     obs = {"color": np.zeros((4, 4, 3), np.uint8), "height": rng.random((4, 4), np.float32)}
     for i, value in enumerate(values):
+        decision = Decision(Action(GRASP, 0, 1, 2), value, explored=False, best_value=value)
+        yield decision
         next_obs = {
             "color": np.zeros((4, 4, 3), np.uint8),
             "height": rng.random((4, 4), np.float32),
         }
         last = i == len(values) - 1
-        decision = Decision(Action(GRASP, 0, 1, 2), value, explored=False, best_value=value)
-        step = Step(i, obs, decision, 0.0, next_obs, last and terminated, last and not terminated,
-                    {}, Outcome(GRASP))  # fmt: skip
-        collector.on_step(None, None, step)
+        yield Step(i, obs, decision, 0.0, next_obs, last and terminated, last and not terminated,
+                   {}, Outcome(GRASP))  # fmt: skip
         obs = next_obs
-    return collector.steps
+    return EpisodeResult(objects=1, outcomes=(), end="cut off", removed=0, wall_s=0.0)
 
 
 @pytest.mark.parametrize("bootstrap", [True, False])
 def test_each_step_carries_the_best_value_of_the_decision_on_its_next_state(bootstrap):
     config = smoke().with_overrides(train={"actor_bootstrap": bootstrap})
-    steps = _played(_Collector(config), [0.3, 0.7, 0.2], terminated=False)
-    futures = [step.future for step in steps]
+    versions = iter([4, 7, 9])
+    stream = played_steps(_events([0.3, 0.7, 0.2], False), config, lambda: next(versions))
+    steps = []
+    with pytest.raises(StopIteration) as end:
+        while True:
+            steps.append(next(stream))
+    assert end.value.value.objects == 1  # the episode's result comes back at the end
     # The last action's next state was never decided on: the learner evaluates it.
-    assert futures == ([0.7, 0.2, None] if bootstrap else [None, None, None])
+    assert [s.future for s in steps] == ([0.7, 0.2, None] if bootstrap else [None] * 3)
+    assert [s.weights_version for s in steps] == [4, 7, 9]
+
+
+def test_a_step_leaves_before_the_next_action_runs():
+    """The learner can train on a step while its actor simulates the next action."""
+    config = smoke()
+    seen: list[str] = []
+
+    def events():
+        for item in _events([0.3, 0.7], False):
+            seen.append(type(item).__name__)
+            yield item
+        return EpisodeResult(objects=1, outcomes=(), end="cut off", removed=0, wall_s=0.0)
+
+    stream = played_steps(events(), config, lambda: 0)
+    first = next(stream)
+    assert isinstance(first, PlayedStep) and first.future == 0.7
+    # Out by the second decision, before the second action's step exists.
+    assert seen == ["Decision", "Step", "Decision"]
 
 
 @pytest.mark.slow
@@ -83,8 +138,14 @@ def test_actors_play_the_sequential_runs_scenes_and_the_learner_takes_them_in_or
     assert trainer.run() == 4
     rows = check_logs(tmp_path / "run", 4)
     assert {r["actor"] for r in rows} <= {"0", "1"}
-    versions = [int(r["weights_version"]) for r in rows]
-    assert versions[0] == 0 and versions == sorted(versions)
+    assert int(rows[0]["weights_version"]) == 0
+    # Actors load new weights between the actions of an episode, not only between episodes.
+    steps = read_csv(tmp_path / "run" / "steps.csv")
+    first = {r["episode"]: int(r["weights_version"]) for r in rows}
+    assert any(int(s["weights_version"]) > first[s["episode"]] for s in steps)
+    for row in rows:
+        mine = [int(s["weights_version"]) for s in steps if s["episode"] == row["episode"]]
+        assert mine == sorted(mine) and mine[-1] < int(row["iterations"])
     # The scenes are the sequential run's: same object counts from the same episode seeds.
     for row in rows:
         seed = episode_seed(config.train.seed, TRAIN_CATEGORY, int(row["episode"]))
@@ -92,7 +153,8 @@ def test_actors_play_the_sequential_runs_scenes_and_the_learner_takes_them_in_or
     stored = json.loads((tmp_path / "run" / "config.json").read_text())["train"]
     assert stored["actors"] == 2 and stored["publish_every"] == config.train.publish_every
     progress = load_checkpoint(tmp_path / "run" / "checkpoints" / "latest.pt")["progress"]
-    assert progress["episode"] == 4 and progress["iteration"] == int(rows[-1]["iterations"])
+    assert progress["episode"] == 4
+    assert progress["iteration"] == max(int(r["iterations"]) for r in rows) == len(steps)
 
 
 @pytest.mark.slow
@@ -106,16 +168,21 @@ def test_each_transition_gets_updates_per_step_updates(tmp_path):
 def test_a_dead_actor_is_replaced_and_its_episode_played_again(local_ray):
     config = smoke()
     pool = ActorPool(config, 1)
+    events = []
     try:
         seed = episode_seed(0, TRAIN_CATEGORY, 0)
-        # Version -1 is what a new actor holds: it plays with its own initial weights.
-        pool.start(0, seed, training_reset_options(config, seed), 0.0, ray.put({}), -1)
+        pool.start(0, seed, training_reset_options(config, seed), 0.0)
         ray.kill(pool.actors[0], no_restart=True)
-        played = pool.next_finished()
+        while not events or not isinstance(events[-1].item, EpisodeEnd):
+            events.extend(pool.poll(timeout=None))
     finally:
         pool.close()
-    assert pool.restarts == 1 and played.episode == 0 and played.steps
-    assert pool.idle == [0]
+    assert pool.restarts == 1 and pool.idle == [0]
+    # The news of the restart, then the whole episode from its start.
+    restart = [i for i, e in enumerate(events) if e.item is None]
+    assert restart and all(e.episode == 0 for e in events)
+    replayed = [e.item for e in events[restart[-1] + 1 : -1]]
+    assert replayed and all(isinstance(item, PlayedStep) for item in replayed)
 
 
 @pytest.mark.slow
@@ -141,7 +208,7 @@ def test_a_killed_actors_run_resumes_without_gaps(tmp_path):
     assert 2 <= saved["episode"] < 6
     done = subprocess.run([*cmd, "--resume"], env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    check_logs(run, 6)
+    check_logs(run, 6, crashed=True)
 
 
 def test_an_unreachable_cluster_is_one_line_and_writes_nothing(tmp_path):
@@ -193,4 +260,4 @@ def test_kill_stops_an_actors_run_as_ctrl_c_does(tmp_path):
     assert proc.returncode == 130, err
     assert "interrupted:" in err and "--resume" in err
     saved = load_checkpoint(run / "checkpoints" / "latest.pt")["progress"]["episode"]
-    check_logs(run, saved)
+    check_logs(run, saved, crashed=True)
