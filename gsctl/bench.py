@@ -836,7 +836,7 @@ def measure_throughput(
         updates_per_hour_actors, throughput_ratio (actors / sequential), the settings
         throughput_seconds, throughput_actors and the episodes each run learned from,
         and where the actors run's time went: throughput_learner_wait_fraction (of its
-        wall time the learner waited for the next episode in order) and
+        wall time the learner waited for the next transition) and
         throughput_actor_busy_fraction (the actors' seconds in the episodes learned
         from, over actors x wall time; episodes still in flight at the end not counted).
 

@@ -35,7 +35,6 @@ from rich.progress import (
     TaskID,
     TextColumn,
     TimeElapsedColumn,
-    TimeRemainingColumn,
 )
 from rich.table import Table
 from rich.text import Text
@@ -397,7 +396,7 @@ def train(
             console.print(
                 f"actors: {clock(wall)} of wall clock; the {count} actors played the "
                 f"learned episodes for {trainer.played_s / (count * wall):.0%} of it, and "
-                f"the learner waited for the next episode {trainer.waited_s / wall:.0%} of it"
+                f"the learner waited for the next transition {trainer.waited_s / wall:.0%} of it"
             )
 
 
@@ -425,16 +424,17 @@ def _train_with_progress(trainer: Trainer, quiet: bool, address: str | None) -> 
         BarColumn(),
         MofNCompleteColumn(),
         TimeElapsedColumn(),
-        TimeRemainingColumn(),
+        _TimeLeftColumn(),
         TextColumn("{task.description}"),
     )
     with Progress(*columns, console=console) as progress:
-        task = progress.add_task("", total=trainer.config.train.episodes, completed=trainer.episode)
+        task = _timed_task(progress, trainer.config.train.episodes, trainer.episode)
 
         def on_episode(report: EpisodeReport) -> None:
-            progress.update(
+            _advance_to(
+                progress,
                 task,
-                completed=report.episode + 1,
+                report.episode + 1,
                 description=(
                     f"success {_fmt(report.running_success)} grasp {_fmt(report.running_grasp)} "
                     f"eps {report.row['epsilon']:.3f} loss {_fmt(report.row['loss_mean'], 4)}"
@@ -503,10 +503,17 @@ def _episode_progress(
         yield ProgressLines(title, total, _log)
         return
     columns = (TextColumn(f"[bold]{title}"), BarColumn(), MofNCompleteColumn(),
-               TimeElapsedColumn(), TimeRemainingColumn())  # fmt: skip
+               TimeElapsedColumn(), _TimeLeftColumn())  # fmt: skip
     with Progress(*columns, console=console) as progress:
-        task = progress.add_task("", total=total)
-        yield lambda row: progress.advance(task)
+        task = _timed_task(progress, total)
+        done = 0
+
+        def advance(row: dict[str, Any]) -> None:
+            nonlocal done
+            done += 1
+            _advance_to(progress, task, done)
+
+        yield advance
 
 
 class _TimeLeftColumn(ProgressColumn):
@@ -514,7 +521,8 @@ class _TimeLeftColumn(ProgressColumn):
 
     Rich's own estimate averages over the last 30 s only, and shows none when a unit (a
     training episode, a long evaluation episode) takes longer; this is the estimate of
-    the plain lines instead (`ProgressLines`).
+    the plain lines instead (`ProgressLines`). Tasks made by `_timed_task` and moved by
+    `_advance_to` carry it.
     """
 
     def render(self, task: Task) -> Text:
@@ -527,6 +535,31 @@ class _TimeLeftColumn(ProgressColumn):
         else:
             text = clock(max(0.0, left - (time.monotonic() - at)))
         return Text(f"{text} left", style="progress.remaining")
+
+
+def _timed_task(bar: Progress, total: int, completed: int = 0, **fields: Any) -> TaskID:
+    """A task of `bar` whose time left `_TimeLeftColumn` shows; a continued run starts
+    part done (`completed`), and its pace counts from here."""
+    return bar.add_task(
+        fields.pop("description", ""),
+        total=total,
+        completed=completed,
+        first=completed,
+        since=time.monotonic(),
+        left=None,
+        **fields,
+    )
+
+
+def _advance_to(bar: Progress, task_id: TaskID, completed: int, **fields: Any) -> None:
+    """Move a `_timed_task` to `completed` units done, with its new time left."""
+    task = next(t for t in bar.tasks if t.id == task_id)
+    total = fields.get("total", task.total) or 0
+    now = time.monotonic()
+    done = completed - task.fields["first"]
+    pace = (now - task.fields["since"]) / done if done > 0 else None
+    left = (now, pace * (total - completed)) if pace is not None else None
+    bar.update(task_id, completed=completed, left=left, **fields)
 
 
 @contextmanager
@@ -551,21 +584,12 @@ def _work_progress(quiet: bool) -> Iterator[tuple[Callable[[str], None], Progres
         TextColumn("{task.description}", markup=False),
     )
     with Progress(*columns, console=console) as bar:
-        tasks: dict[str, tuple[TaskID, float, int]] = {}
+        tasks: dict[str, TaskID] = {}
 
         def advance(task: str, done: int, total: int, note: str) -> None:
-            now = time.monotonic()
             if task not in tasks:
-                # A continued run starts part done: its pace counts from here.
-                tasks[task] = (
-                    bar.add_task(note, total=total, completed=done, name=task),
-                    now,
-                    done,
-                )
-            task_id, start, first = tasks[task]
-            pace = (now - start) / (done - first) if done > first else None
-            left = (now, pace * (total - done) if pace is not None else None)
-            bar.update(task_id, completed=done, total=total, description=note, left=left)
+                tasks[task] = _timed_task(bar, total, done, description=note, name=task)
+            _advance_to(bar, tasks[task], done, total=total, description=note)
 
         yield _log, advance
 
@@ -791,6 +815,7 @@ def compare(
     quiet: QuietOption = False,
 ) -> None:
     """Train and evaluate variants side by side (G&S, baseline, ResNet, ablations)."""
+    signal.signal(signal.SIGTERM, _interrupt)  # `kill PID` saves and stops as Ctrl-C does
     with user_errors():
         config = with_feed(preset(preset_name.value), feed)
         if rules is not None:

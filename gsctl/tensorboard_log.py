@@ -23,9 +23,9 @@ Every scalar's step is the episode index. Tags (one point per episode):
 With actors (train.actors > 0) also:
     actors/actions_per_s        actions of the episode / the wall seconds of the actor
                                 that played it (one actor's speed)
-    actors/weight_lag_updates   the learner's update count after training on the episode
-                                (episodes.csv iterations) minus the update count of the
-                                weights the actor played it with (weights_version)
+    actors/weight_lag_updates   mean over the episode's actions of the learner's update
+                                count after training on the action (steps.csv iteration)
+                                minus that of the weights that chose it (weights_version)
 A value that is undefined for an episode (no grasp, no update) is not written.
 """
 
@@ -96,6 +96,7 @@ class TensorBoardLog:
         purge = first_episode if first_episode > 0 else None
         self.writer = SummaryWriter(log_dir=str(folder), purge_step=purge)
         self._q: dict[str, list[float]] = {"grasp": [], "slide": []}
+        self._lags: list[float] = []
         self._clock = time.perf_counter()
         self._iterations = first_iteration
 
@@ -108,6 +109,8 @@ class TensorBoardLog:
         """Keep the step's q_value under its action kind for the episode's means."""
         kind = "grasp" if row["action"] == "grasp" else "slide"
         self._q[kind].append(_number(row["q_value"]))
+        if row.get("actor", "") != "":
+            self._lags.append(int(row["iteration"]) - int(row["weights_version"]))
 
     def episode(self, row: dict[str, Any]) -> None:
         """Write the episode's scalars and flush them (a live TensorBoard sees them)."""
@@ -128,12 +131,13 @@ class TensorBoardLog:
             wall = _number(row["wall_s"])
             if wall > 0:
                 self._scalar("actors/actions_per_s", int(row["actions"]) / wall, episode)
-            lag = iterations - int(row["weights_version"])
-            self._scalar("actors/weight_lag_updates", lag, episode)
+            self._scalar("actors/weight_lag_updates", _mean(self._lags), episode)
         self.writer.flush()
         self._q = {"grasp": [], "slide": []}
+        self._lags = []
         self._clock = now
-        self._iterations = iterations
+        # With actors an episode logged late can end before the one logged just ahead.
+        self._iterations = max(self._iterations, iterations)
 
     def close(self) -> None:
         """Flush and close the event file."""

@@ -34,20 +34,25 @@ def _scalars(folder):
     }
 
 
-def _step(episode, action, q):
-    return {"episode": episode, "action": action, "q_value": q}
+def _step(episode, action, q, iteration, version):
+    return {"episode": episode, "action": action, "q_value": q, "actor": 1,
+            "iteration": iteration, "weights_version": version}  # fmt: skip
 
 
 def test_the_log_writes_each_episodes_scalars(tmp_path):
     pytest.importorskip("tensorboard")
     log = TensorBoardLog(tmp_path, first_iteration=10)
-    for row in (_step(0, "grasp", 0.5), _step(0, "left_slide", 0.2), _step(0, "grasp", 0.7)):
+    for row in (
+        _step(0, "grasp", 0.5, 11, 9),
+        _step(0, "left_slide", 0.2, 12, 9),
+        _step(0, "grasp", 0.7, 13, 12),
+    ):
         log.step(row)
     episode = {"episode": 0, "success_rate": 1 / 3, "grasp_success": 0.5, "placed": 1,
                "epsilon": 0.3, "loss_mean": 0.25, "iterations": 13, "actions": 3,
                "actor": 1, "weights_version": 9, "wall_s": 1.5}  # fmt: skip
     log.episode(episode)
-    log.step(_step(1, "right_slide", 0.1))
+    log.step(_step(1, "right_slide", 0.1, 14, 13))
     log.episode({**episode, "episode": 1, "grasp_success": math.nan, "iterations": 14,
                  "actions": 1, "weights_version": 13, "wall_s": 0.5})  # fmt: skip
     log.close()
@@ -55,7 +60,8 @@ def test_the_log_writes_each_episodes_scalars(tmp_path):
     assert scalars["q/grasp_chosen_mean"] == [(0, pytest.approx(0.6))]  # none in episode 1
     assert [v for _, v in scalars["q/slide_chosen_mean"]] == pytest.approx([0.2, 0.1])
     assert scalars["episode/grasp_success"] == [(0, 0.5)]  # undefined values are left out
-    assert [v for _, v in scalars["actors/weight_lag_updates"]] == [4.0, 1.0]
+    # Per action: the update count after training on it minus the weights that chose it.
+    assert [v for _, v in scalars["actors/weight_lag_updates"]] == pytest.approx([2.0, 1.0])
     assert [v for _, v in scalars["actors/actions_per_s"]] == pytest.approx([2.0, 2.0])
     assert [s for s, _ in scalars["train/updates_per_s"]] == [0, 1]
     assert all(v > 0 for _, v in scalars["train/updates_per_s"])
