@@ -60,9 +60,10 @@ def checkpoint_payload(
     }
 
 
-def save_torch(obj: Any, path: Path) -> None:
-    """torch.save `obj` atomically."""
-    atomic_write_with(path, lambda tmp: torch.save(obj, tmp))
+def save_torch(obj: Any, path: Path, pickle_protocol: int = 2) -> None:
+    """torch.save `obj` atomically (`pickle_protocol`: torch's default 2, or higher for
+    files that are read without `weights_only`)."""
+    atomic_write_with(path, lambda tmp: torch.save(obj, tmp, pickle_protocol=pickle_protocol))
 
 
 def load_checkpoint(path: Path, map_location: str = "cpu") -> dict[str, Any]:
