@@ -390,6 +390,10 @@ def _episodes_done(run_dir: Path) -> int:
     return int(rows[-1]["episode"]) + 1 if rows else 0
 
 
+ACTORS_ONLY = ("publish_every", "actor_bootstrap")
+"""TrainConfig fields that a sequential run (train.actors 0) never reads."""
+
+
 def _check_existing(learned: Learned) -> bool:
     """Whether OUT/runs/<variant> already holds this variant's run (to continue it).
 
@@ -403,7 +407,11 @@ def _check_existing(learned: Learned) -> bool:
     expected = learned.config.to_dict()
     have = stored.to_dict()
     for data in (expected, have):
+        # Settings of how a run is computed, not of what it learns.
         data["train"].pop("device", None)
+        if data["train"].get("actors", 0) == 0:
+            for key in ACTORS_ONLY:
+                data["train"].pop(key, None)
     if have != expected:
         differ = sorted(
             f"{section}.{key}"

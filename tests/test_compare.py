@@ -14,6 +14,8 @@ from gsctl.compare import (
     TABLE_EXTRA,
     TRAINING_COLUMNS,
     CompareError,
+    Learned,
+    _check_existing,
     curve_rows,
     match_runs,
     run_compare,
@@ -144,6 +146,20 @@ def test_a_foreign_run_in_the_output_folder_is_refused(tmp_path: Path) -> None:
     fake_run(tmp_path / "out" / "runs", "gs", variant_config("gs", smoke(), 1, 7))
     with pytest.raises(CompareError, match=r"other settings \(train.seed\)"):
         run_compare(["gs"], smoke(), 1, 1, 0, tmp_path / "out", [], "", 1, print)
+
+
+def test_a_sequential_run_continues_whatever_its_actors_settings(tmp_path: Path) -> None:
+    config = variant_config("gs", smoke(), 1, 7)
+    stored = config.with_overrides(train={"publish_every": 20, "actor_bootstrap": False})
+    run = fake_run(tmp_path, "gs", stored)
+    assert _check_existing(Learned("gs", config, run, reused=False))
+    # With actors, they are part of the run.
+    parallel = fake_run(tmp_path, "par", stored.with_overrides(train={"actors": 2}))
+    wanted = config.with_overrides(train={"actors": 2})
+    with pytest.raises(
+        CompareError, match=r"other settings \(train.actor_bootstrap, train.publish"
+    ):
+        _check_existing(Learned("gs", wanted, parallel, reused=False))
 
 
 def test_curve_rows_average_and_keep_the_raw_values() -> None:
