@@ -10,7 +10,7 @@ from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, xy_to_pixel
 from gsctl.config import lite, smoke
 from gsctl.scenarios import complicated_scenarios, load_scenario
 from gsctl.sim.cell import Cell
-from gsctl.sim.env import GraspSlideEnv
+from gsctl.sim.env import FEED_ATTEMPTS, FeedError, GraspSlideEnv
 from gsctl.sim.shapes import ObjectSpec
 
 INFO_KEYS = {
@@ -326,6 +326,39 @@ def test_belt_feed_stops_when_the_beam_breaks():
         assert cell.in_workspace(cube)
     finally:
         cell.close()
+
+
+@pytest.mark.slow
+def test_a_jammed_belt_redraws_the_scene_and_never_hangs(monkeypatch):
+    cfg = smoke().with_overrides(sim={"feed": "belt"})
+    env = GraspSlideEnv(cfg, seed=0)
+    try:
+        _, info = env.reset(seed=5)
+        assert info["reason"] == ""
+        objects = info["objects"]
+        # A belt that does not move on the first reset: every object stays upstream.
+        run_belt, calls = env.cell.run_belt, []
+
+        def jammed_once() -> int:
+            calls.append(1)
+            return 0 if len(calls) == 1 else run_belt()
+
+        monkeypatch.setattr(env.cell, "run_belt", jammed_once)
+        _, info = env.reset(seed=5)
+        assert info["reason"].startswith(f"belt feed: {objects} of {objects} objects never")
+        assert "scene redrawn from seed" in info["reason"] and len(calls) == 2
+        assert info["objects_left"] == info["objects"] and not env.cell.feed_jammed()
+        # A belt that never moves: a clear error after FEED_ATTEMPTS scenes, not a hang.
+        monkeypatch.setattr(env.cell, "run_belt", lambda: 0)
+        with pytest.raises(
+            FeedError, match=rf"never reached the workspace .*attempt {FEED_ATTEMPTS}"
+        ):
+            env.reset(seed=5)
+        # A fixed scene would jam again: refused at once.
+        with pytest.raises(FeedError, match="attempt 1"):
+            env.reset(seed=5, options={"specs": [ObjectSpec("cube", (0.0, 0.0, 0.0))]})
+    finally:
+        env.close()
 
 
 def test_removing_an_unseen_object_keeps_the_observation():

@@ -134,6 +134,8 @@ class Cell:
         self.lost_total = 0
         self._objects: list[int] = []
         self._belt_running = False
+        self.beam_stopped_belt = False
+        """The IR beam stopped the last belt feed (not the end of its distance)."""
         self._obs: tuple[np.ndarray, np.ndarray] | None = None
         self._obs_stamp = -1
         self.floor = self._static_box(
@@ -471,10 +473,20 @@ class Cell:
 
     def bring_in(self) -> None:
         """Let the placed objects ride in on the belt (belt feed) and come to rest (`settle`)."""
+        self.beam_stopped_belt = False
         if self.sim.feed == "belt":
             self.settle()
             self.run_belt()
         self.settle()
+
+    def feed_jammed(self) -> int:
+        """Objects a belt feed failed to carry in: still upstream of the workspace (centre
+        beyond its +y edge) although the belt ran its whole distance (the IR beam never
+        stopped it). 0 for a drop feed."""
+        if self.sim.feed != "belt" or self.beam_stopped_belt:
+            return 0
+        half = self.ws.half
+        return sum(1 for b in self._objects if self.to_workspace(self.object_center(b))[1] > half)
 
     def run_belt(self) -> int:
         """Run the belt until the IR beam breaks or the feed distance is covered; steps run."""
@@ -485,7 +497,10 @@ class Cell:
         self._belt_running = True
         p.changeDynamics(self.belt, -1, lateralFriction=0.0, physicsClientId=self.client)
         try:
-            while ran < limit and not self.beam_broken():
+            while ran < limit:
+                if self.beam_broken():
+                    self.beam_stopped_belt = True
+                    break
                 self.step()
                 ran += 1
                 if ran >= travel_steps:

@@ -34,16 +34,25 @@ from gymnasium.utils import seeding
 from gsctl import scenarios
 from gsctl.actions import GRASP, Action, Outcome, pixel_to_xy, reward
 from gsctl.config import PACKED, SCENARIO_SETS, VPG_RANDOM, Config, ConfigError, rotation_yaw_rad
+from gsctl.errors import GsctlError
 from gsctl.sim.cell import Cell
 from gsctl.sim.primitives import grasp, slide
 from gsctl.sim.shapes import ObjectSpec
 
 SEED_SPACE = 2**31 - 1
 """Range of the seeds drawn for unseeded resets."""
+FEED_ATTEMPTS = 3
+"""Scenes one reset draws before a belt that carries none of them in is an error."""
+FEED_STREAM = 13
+"""Extra seed word of the draw that replaces a scene the belt failed to carry in."""
 MAX_HEIGHT = 1.0
 """Upper bound of the height observation space, metres (far above any pile)."""
 KINDS = 3
 """Number of primitives (grasp, left_slide, right_slide)."""
+
+
+class FeedError(GsctlError):
+    """The belt failed to carry a scene into the workspace, attempt after attempt."""
 
 
 class GraspSlideEnv(gym.Env):
@@ -136,21 +145,40 @@ class GraspSlideEnv(gym.Env):
                 config.train.objects.
 
         Returns:
-            (observation, info); info has the same keys as `step`'s.
+            (observation, info); info has the same keys as `step`'s, its "reason" empty
+            unless a belt feed left objects upstream of the workspace (a jam) and the
+            drawn scene was replaced by one drawn from a stream of its seed.
+
+        Raises:
+            FeedError: the belt failed to carry a fixed scene (specs, scenario) in, or
+                `FEED_ATTEMPTS` drawn scenes in a row.
         """
         super().reset(seed=seed)
         if seed is None:
             seed = int(self.np_random.integers(SEED_SPACE))
-        rng = np.random.default_rng(seed)
-        specs = self._scene(rng, dict(options or self.default_options))
-        self.cell.reset(seed)
-        self.cell.load(specs)
+        options = dict(options or self.default_options)
+        reason = ""
+        for attempt in range(FEED_ATTEMPTS):
+            specs = self._scene(np.random.default_rng(seed), options)
+            self.cell.reset(seed)
+            self.cell.load(specs)
+            stuck = self.cell.feed_jammed()
+            if not stuck:
+                break
+            # A fixed scene would jam again; a drawn one is drawn anew from a stream of its seed.
+            jam = f"belt feed: {stuck} of {len(specs)} objects never reached the workspace"
+            if "specs" in options or "scenario" in options or attempt == FEED_ATTEMPTS - 1:
+                raise FeedError(f"{jam} (scene seed {seed}, attempt {attempt + 1})")
+            redrawn = int(np.random.default_rng([seed, FEED_STREAM]).integers(SEED_SPACE))
+            reason = f"{jam} (scene seed {seed}); scene redrawn from seed {redrawn}"
+            seed = redrawn
         self.cell.remove_lost()
         self._objects = len(specs)
         self._actions = 0
         self._no_change = 0
         self._cap = self.config.sim.action_cap(self._objects)
         info = self._info(Outcome(kind=GRASP), steps=self.cell.physics_steps)
+        info["reason"] = reason  # empty unless the belt failed to carry a scene in
         return self._observation(), info
 
     # Actions.
