@@ -205,6 +205,25 @@ class ActorEvent:
     """A step, the episode's end, or None: played again from its start."""
 
 
+def as_arrays(state: dict[str, torch.Tensor]) -> dict[str, np.ndarray | torch.Tensor]:
+    """A CPU state dict in the form that Ray moves fastest: numpy arrays, which its
+    object store takes and hands back without pickling their data (a lite network's
+    3.8 MB in about 5 ms each way, against about 25 ms as tensors). Tensors of a dtype
+    numpy lacks (bfloat16) stay tensors."""
+    return {
+        k: v if v.dtype == torch.bfloat16 else v.detach().cpu().numpy() for k, v in state.items()
+    }
+
+
+def as_tensors(state: dict[str, np.ndarray | torch.Tensor]) -> dict[str, torch.Tensor]:
+    """`as_arrays`' state dict as tensors again (copies: the object store's arrays are
+    read-only)."""
+    return {
+        k: torch.from_numpy(np.array(v)) if isinstance(v, np.ndarray) else v
+        for k, v in state.items()
+    }
+
+
 class WeightBoard:
     """The latest published weights, where every actor looks them up before it decides
     (one Ray actor without a CPU of its own).
@@ -268,7 +287,7 @@ class EpisodeActor:
         """Load the board's weights if they are newer than the ones held."""
         version, holder = ray.get(self.board.latest.remote())
         if version != self.version and holder:
-            self.learner.qnet.load_state_dict(ray.get(holder[0]))
+            self.learner.qnet.load_state_dict(as_tensors(ray.get(holder[0])))
             self.version = version
 
     def play(
@@ -366,7 +385,7 @@ class ActorPool:
     def publish(self, weights: dict[str, torch.Tensor], version: int) -> None:
         """Make `weights` (a state dict on the CPU) the actors' weights from their next
         decision on."""
-        self._weights = ray.put(weights)
+        self._weights = ray.put(as_arrays(weights))
         self.board.publish.remote(version, [self._weights])
         self.version = version
 

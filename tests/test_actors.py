@@ -13,12 +13,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import ray
+import torch
 
 from gsctl.actions import GRASP, Action, Outcome
 from gsctl.actors import (
     ActorPool,
     EpisodeEnd,
     PlayedStep,
+    as_arrays,
+    as_tensors,
     checked_actors,
     played_steps,
     ray_session,
@@ -127,6 +130,26 @@ def test_a_step_leaves_before_the_next_action_runs():
     assert isinstance(first, PlayedStep) and first.future == 0.7
     # Out by the second decision, before the second action's step exists.
     assert seen == ["Decision", "Step", "Decision"]
+
+
+def test_published_weights_come_back_as_the_same_state_dict():
+    state = {
+        "conv.weight": torch.randn(4, 3, 3, 3),
+        "bn.num_batches_tracked": torch.tensor(7),
+        "half.weight": torch.randn(2, 2).to(torch.bfloat16),  # numpy has no bfloat16
+    }
+    arrays = as_arrays(state)
+    assert isinstance(arrays["conv.weight"], np.ndarray)
+    # Ray hands numpy arrays back read-only; the loaded weights must not share them.
+    readonly = {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in arrays.items()}
+    for v in readonly.values():
+        if isinstance(v, np.ndarray):
+            v.flags.writeable = False
+    back = as_tensors(readonly)
+    for key, tensor in state.items():
+        assert back[key].dtype == tensor.dtype and torch.equal(back[key], tensor), key
+    back["conv.weight"].add_(1.0)  # writable, and a copy
+    assert not torch.equal(back["conv.weight"], state["conv.weight"])
 
 
 @pytest.mark.slow
