@@ -377,7 +377,7 @@ def moving_average(values: Sequence[float], window: int) -> list[float]:
 
 CURVE_AXES: tuple[str, ...] = ("episode", "iteration")
 """What a training curve can be drawn against: the episode, or the learner's update count
-at the end of it (episodes.csv's `iterations`)."""
+by the time it was logged (the running maximum of episodes.csv's `iterations`)."""
 
 
 def training_curves(
@@ -391,6 +391,10 @@ def training_curves(
 
     column = "episode" if x == "episode" else "iterations"
     xs = [float(r[column]) for r in episodes]
+    if x == "iteration":
+        # With actors an episode logged after another can end at a lower count; the curve
+        # goes by the updates made by the time each episode was logged.
+        xs = np.maximum.accumulate(xs).tolist() if xs else xs
     prefix = f"{label} " if label else ""
     success = moving_average([num(r["success_rate"]) for r in episodes], window)
     grasp = moving_average([num(r["grasp_success"]) for r in episodes], window)

@@ -164,6 +164,18 @@ def test_curve_overlays_runs_that_cover_the_same_episodes(tmp_path):
     _one_line_error(bad, "--x", "episode", "iteration")
 
 
+def test_an_actors_run_is_drawn_against_the_updates_made_by_each_logged_episode():
+    from gsctl.visualize import training_curves
+
+    # Episode 1 was played beside episode 0 and ended first, at a lower update count.
+    rows = [{"episode": e, "success_rate": 0.5, "grasp_success": 0.5, "iterations": n}
+            for e, n in enumerate((30, 25, 60, 55, 80))]  # fmt: skip
+    xs, _ = training_curves(rows, window=2, x="iteration")["success rate"]
+    assert xs == [30.0, 30.0, 60.0, 60.0, 80.0]
+    xs, _ = training_curves(rows, window=2, x="episode")["success rate"]
+    assert xs == [0.0, 1.0, 2.0, 3.0, 4.0]
+
+
 def test_bench_refuses_an_unknown_backbone(tmp_path):
     out = tmp_path / "bench.json"
     result = runner.invoke(app, ["bench", "--backbone", "vgg", "--json", str(out)])
