@@ -267,6 +267,11 @@ class Trainer(EpisodeHook):
         docstring); saved in the checkpoints' progress."""
         if resume:
             self._restore()
+            # A new budget or number of actors is the run's from now on: a later --resume
+            # without them keeps them.
+            text = config.to_json() + "\n"
+            if (self.run_dir / "config.json").read_text() != text:
+                atomic_write_text(self.run_dir / "config.json", text)
         else:
             if config.train.init:
                 self._warm_start(Path(config.train.init))

@@ -129,7 +129,9 @@ def test_resume_continues_with_the_runs_own_preset(tmp_path):
     )
     assert result.exit_code == 0, result.output
     assert [r["episode"] for r in read_csv(run / "episodes.csv")] == ["0", "1"]
-    assert json.loads((run / "config.json").read_text())["preset"] == "smoke"
+    stored = json.loads((run / "config.json").read_text())
+    assert stored["preset"] == "smoke"
+    assert stored["train"]["episodes"] == 2  # the new budget is the run's from now on
 
 
 def _wait_for_episodes(path: Path, count: int, proc: subprocess.Popen, limit_s: float) -> None:
