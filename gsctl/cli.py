@@ -13,7 +13,7 @@ import math
 import signal
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager, nullcontext
 from datetime import datetime
 from enum import StrEnum
@@ -51,6 +51,7 @@ from gsctl.config import (
     EVAL_DENSITIES,
     EXPORT_FORMATS,
     METHODS,
+    PAPER_TABLE1,
     POLICIES,
     PRESETS,
     VPG_CATEGORIES,
@@ -70,8 +71,10 @@ from gsctl.evaluation import (
     run_evaluation,
 )
 from gsctl.export import export_checkpoint
+from gsctl.paired import PAIRED_COLUMNS, paired_rows
 from gsctl.pretrain import run_pretrain
 from gsctl.recording import EpisodeRecorder
+from gsctl.results import write_csv
 from gsctl.sim.scenario_check import check_scenario, render_scenario
 from gsctl.sim.shapes import write_decomposition
 from gsctl.tensorboard_log import TENSORBOARD_OFF, open_tensorboard
@@ -452,11 +455,17 @@ SUMMARY_HEADERS = ("category", "episodes", "success\nrate", "grasp\nsuccess", "c
 """Headers of the printed summary table (two lines where that keeps it in 80 columns)."""
 
 
-def _summary_table(title: str, summary: list[dict[str, Any]], width: int) -> Table:
+def _summary_table(
+    title: str,
+    summary: list[dict[str, Any]],
+    width: int,
+    reference: Mapping[str, tuple[float, float]] | None = None,
+) -> Table:
     """The summary rows as a table that fits `width` columns: with each metric's 95%
-    confidence half-width where there is room, else the means alone (summary.csv has all)."""
+    confidence half-width where there is room, else the means alone (summary.csv has all);
+    `reference` adds a column of published success rate / grasp success per category."""
     for with_ci in (True, False):
-        table = _summary_rows(title, summary, with_ci)
+        table = _summary_rows(title, summary, with_ci, reference)
         # Measured unconstrained: the widest the table would like to be.
         if Measurement.get(console, console.options.update_width(10_000), table).maximum <= width:
             return table
@@ -464,12 +473,19 @@ def _summary_table(title: str, summary: list[dict[str, Any]], width: int) -> Tab
     return table
 
 
-def _summary_rows(title: str, summary: list[dict[str, Any]], with_ci: bool) -> Table:
+def _summary_rows(
+    title: str,
+    summary: list[dict[str, Any]],
+    with_ci: bool,
+    reference: Mapping[str, tuple[float, float]] | None = None,
+) -> Table:
     table = Table(
         title=title, box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False, collapse_padding=True
     )
     for name in SUMMARY_HEADERS:
         table.add_column(name, justify="left" if name == "category" else "right", no_wrap=True)
+    if reference is not None:
+        table.add_column("paper", justify="right", no_wrap=True)
     for row in summary:
 
         def cell(key: str, row: dict[str, Any] = row) -> str:
@@ -477,7 +493,7 @@ def _summary_rows(title: str, summary: list[dict[str, Any]], with_ci: bool) -> T
             text = _fmt(row[key])
             return text if text == "-" or ci is None or ci != ci else f"{text} ± {ci:.3f}"
 
-        table.add_row(
+        cells = [
             row["category"],
             str(row["episodes"]),
             cell("success_rate"),
@@ -486,7 +502,11 @@ def _summary_rows(title: str, summary: list[dict[str, Any]], with_ci: bool) -> T
             cell("action_efficiency"),
             _fmt(row["actions_mean"], 1),
             _fmt(row["wall_s_mean"], 1),
-        )
+        ]
+        if reference is not None:
+            published = reference.get(row["category"])
+            cells.append("-" if published is None else f"{published[0]:.2f} / {published[1]:.2f}")
+        table.add_row(*cells)
     return table
 
 
@@ -629,10 +649,11 @@ def _evaluate_and_print(
     recorder: EpisodeRecorder | None = None,
     address: str | None = None,
     quiet: bool = False,
+    reference: Mapping[str, tuple[float, float]] | None = None,
 ) -> None:
     summary = _evaluate(spec, jobs, categories, out, workers, title, recorder, address, quiet)
     heading = f"{title} ({spec.kind}, rules {policy_rules(spec)})"
-    console.print(_summary_table(heading, summary, console.width))
+    console.print(_summary_table(heading, summary, console.width, reference))
     console.print(f"wrote {out / 'episodes.csv'} and {out / 'summary.csv'}")
 
 
@@ -719,8 +740,58 @@ def test_clutter(
         )
         folder = out or Path("results") / f"test-clutter-{policy.value}-{_stamp()}"
         _evaluate_and_print(
-            spec, jobs, categories, folder, workers, "test-clutter", address=address, quiet=quiet
+            spec,
+            jobs,
+            categories,
+            folder,
+            workers,
+            "test-clutter",
+            address=address,
+            quiet=quiet,
+            reference=PAPER_TABLE1,
         )
+
+
+@app.command()
+def paired(
+    a: Annotated[Path, typer.Argument(help="Evaluation folder (eval, test-clutter, test-vpg).")],
+    b: Annotated[Path, typer.Argument(help="Evaluation folder measured with the same --seed.")],
+    out: Annotated[
+        Path | None,
+        typer.Option(help="CSV file to write (default: results/paired-<time>.csv)."),
+    ] = None,
+) -> None:
+    """Compare two evaluations of the same scenes episode by episode (A - B, standard error)."""
+    with user_errors():
+        rows = paired_rows(a, b)
+        path = out or Path("results") / f"paired-{_stamp()}.csv"
+        write_csv(path, PAIRED_COLUMNS, rows)
+        console.print(_paired_table(rows, a, b))
+        console.print(f"wrote {path}")
+
+
+def _paired_table(rows: list[dict[str, Any]], a: Path, b: Path) -> Table:
+    table = Table(
+        title=f"A = {a} ({rows[0]['a']}), B = {b} ({rows[0]['b']})",
+        box=box.SIMPLE_HEAD,
+        show_edge=False,
+        pad_edge=False,
+    )
+    for name in ("category", "metric", "pairs", "A", "B", "A - B", "± 95%", "A ahead / B ahead"):
+        table.add_column(name, justify="left" if name in ("category", "metric") else "right")
+    for row in rows:
+        ci = row["difference_ci95"]
+        table.add_row(
+            row["category"],
+            row["metric"].replace("_", " "),
+            str(row["pairs"]),
+            _fmt(row["a_mean"]),
+            _fmt(row["b_mean"]),
+            _fmt(row["difference"]),
+            "-" if ci != ci else f"{ci:.3f}",
+            f"{row['a_ahead']} / {row['b_ahead']}",
+        )
+    return table
 
 
 @app.command("test-vpg")

@@ -78,6 +78,17 @@ episode's `objects`. Elsewhere every object of the scene counts."""
 CATEGORIES: tuple[str, ...] = (*DENSITIES, COMPLICATED)
 """The categories of the paper's Table 1, in its order (`gsctl test-clutter`)."""
 
+PAPER_TABLE1: dict[str, tuple[float, float]] = {
+    "min": (0.84, 0.96),
+    "medium": (0.82, 0.95),
+    "max": (0.74, 0.82),
+    "complicated": (0.65, 0.73),
+}
+"""The paper's Table 1 (V-REP, DenseNet-121): success rate and grasp success per category."""
+
+Z95 = 1.96
+"""Normal quantile of a two-sided 95% confidence interval."""
+
 PRESETS: tuple[str, ...] = ("paper", "lite", "smoke")
 """Configuration presets (`preset`)."""
 

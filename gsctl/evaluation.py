@@ -44,6 +44,7 @@ from gsctl.config import (
     SCENARIO_SETS,
     SETTLED_SCENES,
     VPG_RANDOM,
+    Z95,
     Config,
     preset,
     with_feed,
@@ -96,9 +97,6 @@ SUMMARY_COLUMNS: tuple[str, ...] = (
     "rules",
 )
 """summary.csv columns: the original contract first, then additions (docs/formats.md)."""
-
-Z95 = 1.96
-"""Normal quantile of a two-sided 95% confidence interval."""
 
 
 class EvaluationError(GsctlError):

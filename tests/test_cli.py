@@ -14,7 +14,7 @@ runner = CliRunner()
 
 COMMANDS = (
     "train", "eval", "evaluate", "test-clutter", "compare", "export", "bench", "curve",
-    "ship", "rules", "scenario",
+    "ship", "rules", "scenario", "paired",
 )  # fmt: skip
 
 
@@ -273,3 +273,21 @@ def test_progress_lines_say_what_finished_and_what_is_left():
     assert lines[0].startswith("test-clutter 1/4: max episode 2: placed 9/20 in 25 actions, 31 s;")
     assert lines[1].startswith("test-clutter 2/4: complicated 03-pillar-boxed: placed 9/20")
     assert all("elapsed, about" in line and line.endswith("left") for line in lines)
+
+
+def test_test_clutters_table_puts_the_papers_figures_beside_each_category(monkeypatch):
+    from gsctl.config import PAPER_TABLE1
+
+    console = Console(width=140, record=True)
+    monkeypatch.setattr(cli, "console", console)
+    rows = _summary(["min", "max", "complicated"])
+    console.print(cli._summary_table("test-clutter", rows, 140, PAPER_TABLE1))
+    text = console.export_text()
+    assert "paper" in text
+    for line, cell in (
+        ("min", "0.84 / 0.96"),
+        ("max", "0.74 / 0.82"),
+        ("complicated", "0.65 / 0.73"),
+    ):
+        (row,) = [r for r in text.splitlines() if r.strip().startswith(line)]
+        assert row.rstrip().endswith(cell)
