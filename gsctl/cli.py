@@ -922,6 +922,7 @@ def compare(
                 address=address,
                 pretrained_resnet=str(pretrained_resnet) if pretrained_resnet else "",
                 progress=progress,
+                command=_command_line(),
             )
         console.print(table)
         console.print(f"wrote {folder}")

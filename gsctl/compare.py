@@ -43,7 +43,8 @@ Outputs in OUT (all written atomically):
                  episodes every run has logged: the runs at equal budget), run;
     table.csv    variant, then gsctl.evaluation.SUMMARY_COLUMNS (one row per variant and
                  category), then policy, train_episodes, run (not with --no-eval);
-    eval/<variant>/episodes.csv and summary.csv   the evaluation episodes;
+    eval/<variant>/episodes.csv, summary.csv and run.json   the evaluation episodes (kept
+                 when the compare runs again and they are still what it would play);
     compare.json the settings: variants, preset, seeds, budgets, run folders.
 """
 
@@ -71,9 +72,10 @@ from gsctl.evaluation import (
     SUMMARY_COLUMNS,
     PolicySpec,
     ProgressLines,
-    evaluate,
     plan_jobs,
-    write_results,
+    run_evaluation,
+    run_stamp,
+    stored_rows,
 )
 from gsctl.model.backbones import apply_state_dict, build_trunk, read_state_dict
 from gsctl.results import atomic_write_text, read_csv, write_csv
@@ -824,6 +826,7 @@ def run_compare(
     address: str | None = None,
     pretrained_resnet: str = "",
     progress: ProgressHook | None = None,
+    command: str = "gsctl compare",
 ) -> Table:
     """Train the learned variants, evaluate every variant, write the comparison files.
 
@@ -849,6 +852,10 @@ def run_compare(
         pretrained_resnet: trunk weights for the ResNet-style trunk of resnet ('' for none).
         progress: told of every training and evaluation episode (tasks `train <variant>`
             and `evaluate <variant>`) in place of those lines, or None.
+        command: the command line, recorded in each evaluation folder's run.json. A
+            variant whose folder already holds the same episodes of the same checkpoint
+            (trained as far), rules and feed keeps them: a compare stopped during its
+            evaluations continues with the variant it was evaluating.
 
     Returns:
         A rich table, variant x category: success rate / grasp success (without
@@ -915,12 +922,28 @@ def run_compare(
                 config=item.config.with_overrides(eval=protocol),
                 checkpoint=str(checkpoint),
             )
-        log(f"evaluating {variant}: {len(episode_jobs)} episodes (seed {eval_seed})")
-        on_row = _evaluation_progress(variant, len(episode_jobs), log, progress)
-        rows = evaluate(spec, episode_jobs, workers=jobs, progress=on_row, address=address)
-        summary = write_results(out / "eval" / variant, rows, chosen)
-        summaries[variant] = summary
         trained = _episodes_done(item.run_dir) if item is not None else 0
+        folder = out / "eval" / variant
+        stamp = {"train_episodes": trained}
+        if stored_rows(folder, run_stamp(spec, episode_jobs, stamp), episode_jobs) is not None:
+            log(f"evaluation of {variant} kept: {folder} holds these episodes of this policy")
+            on_row = None
+        else:
+            log(f"evaluating {variant}: {len(episode_jobs)} episodes (seed {eval_seed})")
+            on_row = _evaluation_progress(variant, len(episode_jobs), log, progress)
+        summary = run_evaluation(
+            spec,
+            episode_jobs,
+            chosen,
+            folder,
+            command,
+            workers=jobs,
+            progress=on_row,
+            address=address,
+            reuse=True,
+            extra=stamp,
+        )
+        summaries[variant] = summary
         for row in summary:
             table_rows.append(
                 {

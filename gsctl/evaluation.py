@@ -51,7 +51,7 @@ from gsctl.config import (
 )
 from gsctl.errors import GsctlError
 from gsctl.model.qnet import QNetwork
-from gsctl.results import write_csv, write_run_json
+from gsctl.results import read_csv, read_run_json, write_csv, write_run_json
 from gsctl.rollout import EpisodeHook, Step, episode_metrics, episode_seed, run_episode
 from gsctl.scenarios import load_scenario, scenario_set_files, vpg_meshes
 from gsctl.sim.env import GraspSlideEnv
@@ -552,6 +552,8 @@ def run_evaluation(
     hook: EpisodeHook | None = None,
     progress: Callable[[dict[str, Any]], None] | None = None,
     address: str | None = None,
+    reuse: bool = False,
+    extra: Mapping[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """Evaluate, then write episodes.csv, summary.csv and run.json into `out`.
 
@@ -565,25 +567,97 @@ def run_evaluation(
         hook: watches the first episode (in-process only).
         progress: called with each finished episode's row.
         address: the Ray cluster of the workers (None: a local instance).
+        reuse: keep the episodes already in `out` when its run.json and episodes.csv say
+            they are these jobs, played by this policy under these rules and feed with
+            the same `extra` (see `stored_rows`); nothing runs then.
+        extra: further keys for run.json, part of what `reuse` compares.
 
     Returns:
         The summary rows.
     """
+    stamp = run_stamp(spec, jobs, extra or {})
+    rows = stored_rows(out, stamp, jobs) if reuse else None
+    if rows is not None:
+        return summarize(rows, categories)
+    # A run.json left from an earlier evaluation must not vouch for the new rows.
+    (Path(out) / "run.json").unlink(missing_ok=True)
     rows = evaluate(spec, jobs, workers, hook, progress, address)
     summary = write_results(out, rows, categories)
     protocol = {k: v for k, v in asdict(spec.config.eval).items() if k not in ("episodes", "seed")}
-    write_run_json(
-        out,
-        command=command,
-        policy=spec.kind,
-        checkpoint=spec.checkpoint,
-        rules=policy_rules(spec),
-        feed=spec.config.sim.feed,
-        episodes=len(jobs),
-        first_seed=jobs[0].seed if jobs else None,
-        protocol=protocol,
-    )
+    write_run_json(out, command=command, protocol=protocol, **stamp)
     return summary
+
+
+def run_stamp(
+    spec: PolicySpec, jobs: Sequence[EpisodeJob], extra: Mapping[str, Any]
+) -> dict[str, Any]:
+    """The run.json keys that say which episodes were played, and how (`stored_rows`)."""
+    return {
+        "policy": spec.kind,
+        "checkpoint": spec.checkpoint,
+        "rules": policy_rules(spec),
+        "feed": spec.config.sim.feed,
+        "episodes": len(jobs),
+        "first_seed": jobs[0].seed if jobs else None,
+        "extra": dict(extra),
+    }
+
+
+def stored_rows(
+    out: Path, stamp: Mapping[str, Any], jobs: Sequence[EpisodeJob]
+) -> list[dict[str, Any]] | None:
+    """The episode rows already in `out`, when they are exactly `jobs` made as `stamp` says.
+
+    Args:
+        out: an evaluation folder.
+        stamp: the run.json keys of the evaluation wanted (`run_stamp`).
+        jobs: the episodes wanted.
+
+    Returns:
+        The rows, typed as `evaluate` returns them, or None when the folder lacks a
+        run.json or an episodes.csv, or either differs (another policy, checkpoint, rule
+        set, feed, extra key, or other episodes and seeds).
+    """
+    try:
+        info = read_run_json(out)
+        rows = read_csv(Path(out) / "episodes.csv")
+    except (GsctlError, OSError):
+        return None
+    wanted = {
+        "policy": stamp["policy"],
+        "checkpoint": stamp["checkpoint"],
+        "rules": stamp["rules"],
+        "feed": stamp["feed"],
+        "episodes": stamp["episodes"],
+        "seed_of_first_episode": stamp["first_seed"],
+        **stamp["extra"],
+    }
+    if any(info.get(key) != value for key, value in wanted.items()):
+        return None
+    planned = [(j.category, Path(j.scenario).stem if j.scenario else "", j.episode, j.seed)
+               for j in jobs]  # fmt: skip
+    try:
+        typed = [_typed_row(row) for row in rows]
+    except (KeyError, ValueError):
+        return None
+    found = [(r["category"], r["scenario"], r["episode"], r["seed"]) for r in typed]
+    return typed if found == planned else None
+
+
+_INT_COLUMNS = ("episode", "seed", "objects", "placed", "actions", "grasps", "grasp_successes",
+                "slides", "slide_changes", "removed")  # fmt: skip
+_FLOAT_COLUMNS = ("success_rate", "grasp_success", "wall_s", "action_efficiency")
+
+
+def _typed_row(row: Mapping[str, str]) -> dict[str, Any]:
+    """An episodes.csv row with its numbers as `evaluate_episode` made them (empty: NaN)."""
+    typed: dict[str, Any] = dict(row)
+    for key in _INT_COLUMNS:
+        typed[key] = int(row[key])
+    for key in _FLOAT_COLUMNS:
+        typed[key] = math.nan if row[key] == "" else float(row[key])
+    typed["completed"] = row["completed"] == "1"
+    return typed
 
 
 def write_results(

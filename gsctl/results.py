@@ -168,6 +168,7 @@ def write_run_json(
     episodes: int,
     first_seed: int | None,
     protocol: Mapping[str, Any],
+    extra: Mapping[str, Any] | None = None,
 ) -> Path:
     """Write `folder/run.json`, what an evaluation was made with (docs/formats.md).
 
@@ -181,6 +182,7 @@ def write_run_json(
         episodes: episodes run.
         first_seed: the seed of the first episode (None without episodes).
         protocol: the evaluation config section, less its episodes and seed.
+        extra: further keys, after those (e.g. `train_episodes` in a compare's folders).
 
     Returns:
         The file's path.
@@ -194,6 +196,7 @@ def write_run_json(
         "episodes": episodes,
         "seed_of_first_episode": first_seed,
         "eval": dict(protocol),
+        **(extra or {}),
     }
     path = Path(folder) / "run.json"
     atomic_write_text(path, json.dumps(info, indent=2) + "\n")

@@ -309,3 +309,32 @@ def test_no_eval_compares_training_only(
         run_compare(
             ["heuristic"], smoke(), 1, 1, 0, out, [], "", 1, lines.append, evaluate_variants=False
         )
+
+
+@pytest.mark.slow
+def test_a_stopped_compare_keeps_the_evaluations_it_finished(
+    compared: tuple[Path, object, list[str]], tmp_path: Path
+) -> None:
+    import shutil
+
+    first, _, _ = compared
+    runs = [first / "runs" / "gs", first / "runs" / "baseline"]
+    out = tmp_path / "continued"
+    shutil.copytree(first / "eval", out / "eval")
+    config = smoke().with_overrides(eval={"rules": "gsctl"})
+    variants = ["gs", "baseline", "heuristic"]
+    before = {v: (out / "eval" / v / "episodes.csv").read_text() for v in variants}
+    lines: list[str] = []
+    run_compare(variants, config, 1, 1, 0, out, runs, "", 1, lines.append, categories=["min"])
+    assert not any(line.startswith("evaluating") for line in lines), lines
+    assert sum("kept" in line for line in lines) == 3
+    assert {v: (out / "eval" / v / "episodes.csv").read_text() for v in variants} == before
+    kept = [(r["variant"], r["success_rate"]) for r in read_csv(out / "table.csv")]
+    assert kept == [(r["variant"], r["success_rate"]) for r in read_csv(first / "table.csv")]
+    run_json = json.loads((out / "eval" / "gs" / "run.json").read_text())
+    assert run_json["train_episodes"] == 1 and run_json["rules"] == "gsctl"
+    # Another budget of evaluation episodes is another evaluation.
+    lines.clear()
+    run_compare(["heuristic"], config, 1, 2, 0, out, [], "", 1, lines.append, categories=["min"])
+    assert any(line.startswith("evaluating heuristic: 2 episodes") for line in lines), lines
+    assert len(read_csv(out / "eval" / "heuristic" / "episodes.csv")) == 2

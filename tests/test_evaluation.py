@@ -254,3 +254,61 @@ def test_packed_density_runs_random_packed_grids(tmp_path):
     assert [r["category"] for r in rows] == ["packed", "packed"]
     assert rows[0]["seed"] != rows[1]["seed"] and all(int(r["objects"]) >= 4 for r in rows)
     assert summary["category"] == "packed" and summary["episodes"] == "2"
+
+
+def _fake_rows(jobs):
+    """Episode rows as evaluate returns them, without playing: one per job."""
+    return [
+        {"category": j.category, "scenario": "", "episode": j.episode, "seed": j.seed,
+         "objects": 5, "placed": i % 5, "actions": 7, "grasps": i % 2, "grasp_successes": 0,
+         "slides": 2, "slide_changes": 1, "completed": i % 5 == 4, "success_rate": 0.1 * i,
+         "grasp_success": 0.0 if i % 2 else math.nan, "wall_s": 1.5,
+         "action_efficiency": 0.7 if i % 5 == 4 else math.nan, "removed": 0,
+         "policy": "heuristic", "end": "cut off", "rules": "guard"}
+        for i, j in enumerate(jobs)
+    ]  # fmt: skip
+
+
+def test_an_evaluation_folder_is_kept_only_for_the_same_episodes_policy_and_stamp(
+    tmp_path, monkeypatch
+):
+    import gsctl.evaluation as evaluation
+
+    jobs = plan_jobs(["min", "max"], [], 3, 1000)
+    spec = PolicySpec(kind="heuristic", config=smoke())
+    played = []
+
+    def fake_evaluate(spec, jobs, *args, **kwargs):
+        played.append(len(jobs))
+        return _fake_rows(jobs)
+
+    monkeypatch.setattr(evaluation, "evaluate", fake_evaluate)
+    args = (spec, jobs, ["min", "max"], tmp_path, "gsctl compare")
+    first = evaluation.run_evaluation(*args, reuse=True, extra={"train_episodes": 5})
+    again = evaluation.run_evaluation(*args, reuse=True, extra={"train_episodes": 5})
+    assert played == [6]
+    # The rows read back summarise as the rows played did (to the CSV's 6 digits).
+    for a, b in zip(first, again, strict=True):
+        assert b.keys() == a.keys()
+        for key, value in a.items():
+            if isinstance(value, float):
+                assert b[key] == pytest.approx(value, rel=1e-5, nan_ok=True), key
+            else:
+                assert b[key] == value, key
+    assert json.loads((tmp_path / "run.json").read_text())["train_episodes"] == 5
+    stamp = evaluation.run_stamp(spec, jobs, {"train_episodes": 5})
+    rows = evaluation.stored_rows(tmp_path, stamp, jobs)
+    assert rows[4]["completed"] is True and rows[3]["completed"] is False
+    assert math.isnan(rows[0]["grasp_success"]) and rows[1]["placed"] == 1
+    # Trained further, other scenes, other rules: played again.
+    evaluation.run_evaluation(*args, reuse=True, extra={"train_episodes": 6})
+    other = plan_jobs(["min", "max"], [], 3, 2000)
+    evaluation.run_evaluation(spec, other, ["min", "max"], tmp_path, "c", reuse=True,
+                              extra={"train_episodes": 6})  # fmt: skip
+    paper = PolicySpec(kind="random", config=smoke())
+    evaluation.run_evaluation(paper, other, ["min", "max"], tmp_path, "c", reuse=True,
+                              extra={"train_episodes": 6})  # fmt: skip
+    assert played == [6, 6, 6, 6]
+    # Without reuse (eval, test-clutter) every call plays.
+    evaluation.run_evaluation(paper, other, ["min", "max"], tmp_path, "c")
+    assert played == [6, 6, 6, 6, 6]
