@@ -6,7 +6,9 @@ A run folder holds:
     episodes.csv       one row per episode (EPISODE_COLUMNS);
     checkpoints/latest.pt    weights, optimizer, counters and RNG states after the
                        last finished episode (written every episode);
-    checkpoints/replay.pt    the replay memory matching latest.pt;
+    checkpoints/replay.pt    the replay memory matching latest.pt, its transitions in
+                       checkpoints/replay/ (gsctl.replay_files: each save writes the
+                       episode's new transitions only);
     checkpoints/episode_NNNNN.pt   numbered weights every `checkpoint_every` episodes.
 
 Resume restarts from latest.pt: the episode that was running when the process
@@ -71,6 +73,7 @@ from gsctl.checkpoints import (
 )
 from gsctl.config import Config, ConfigError
 from gsctl.errors import GsctlError
+from gsctl.replay_files import ReplayFiles
 from gsctl.results import CsvLog, atomic_write_text
 from gsctl.rollout import (
     TRAIN_CATEGORY,
@@ -232,6 +235,7 @@ class Trainer(EpisodeHook):
         """
         self.run_dir = Path(run_dir)
         self.ckpt_dir = self.run_dir / "checkpoints"
+        self.replay_files = ReplayFiles(self.ckpt_dir)
         self.device = resolve_device(config.train.device)
         if resume:
             config = self._resume_config(config, episodes, actors)
@@ -312,11 +316,10 @@ class Trainer(EpisodeHook):
         if data["config"].get("preset") != self.config.preset:
             raise CheckpointError(f"{latest}: checkpoint of another preset")
         learner_state = dict(data["learner"])
-        replay_path = self.ckpt_dir / "replay.pt"
-        if replay_path.is_file():
-            replay = torch.load(replay_path, map_location="cpu", weights_only=False)
+        replay = self.replay_files.load()
+        if replay is not None:
             if replay.get("episode") != data["progress"]["episode"]:
-                raise CheckpointError(f"{replay_path}: does not match {latest}")
+                raise CheckpointError(f"{self.replay_files.path}: does not match {latest}")
             learner_state["replay"] = replay["replay"]
         learner_state["network"] = data["model"]
         try:
@@ -380,14 +383,7 @@ class Trainer(EpisodeHook):
             self.config, self.learner.qnet.state_dict(), learner_state, progress
         )
         if replay is not None:
-            # Protocol 4 pickles the memory's numpy arrays in under half the time of torch's
-            # default 2 (0.41 s against 0.96 s for 2,000 lite transitions, 131 MB), and the
-            # replay is written after every episode.
-            save_torch(
-                {"episode": self.episode, "replay": replay},
-                self.ckpt_dir / "replay.pt",
-                pickle_protocol=4,
-            )
+            self.replay_files.save(self.episode, replay)
         save_torch(payload, self.ckpt_dir / "latest.pt")
         every = self.config.train.checkpoint_every
         if numbered and every > 0 and self.episode % every == 0:

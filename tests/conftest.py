@@ -88,3 +88,30 @@ def write_trunk() -> Callable[..., Path]:
         return path
 
     return write
+
+
+@pytest.fixture(scope="session")
+def transition_chain() -> Callable[[int], list[Any]]:
+    """`transition_chain(n)`: n consecutive 8 x 8 replay transitions, each one's state the
+    previous one's next state, transition i with reward i (the same for every call)."""
+
+    def chain(n: int) -> list[Any]:
+        import numpy as np
+
+        from gsctl.actions import GRASP, Action
+        from gsctl.agents.replay import Transition
+
+        rng = np.random.default_rng(7)
+        states = [
+            (
+                rng.integers(0, 256, (8, 8, 3), dtype=np.uint8),
+                rng.uniform(0.0, 0.1, (8, 8)).astype(np.float32),
+            )
+            for _ in range(n + 1)
+        ]
+        return [
+            Transition(*states[i], Action(GRASP, 0, 1, 2), float(i), *states[i + 1], done=False)
+            for i in range(n)
+        ]
+
+    return chain

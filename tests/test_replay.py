@@ -28,22 +28,6 @@ def make_transition(i: int, rng: np.random.Generator | None = None) -> Transitio
     )
 
 
-def chain(n: int) -> list[Transition]:
-    """n consecutive transitions: each one's state is the previous one's next state."""
-    rng = np.random.default_rng(7)
-    states = [
-        (
-            rng.integers(0, 256, (SIDE, SIDE, 3), dtype=np.uint8),
-            rng.uniform(0.0, 0.1, (SIDE, SIDE)).astype(np.float32),
-        )
-        for _ in range(n + 1)
-    ]
-    return [
-        Transition(*states[i], Action(GRASP, 0, 1, 2), float(i), *states[i + 1], done=False)
-        for i in range(n)
-    ]
-
-
 def test_sampling_frequencies_follow_priorities():
     alpha = 0.6
     replay = PrioritizedReplay(capacity=10, alpha=alpha, eps=1e-3, seed=0)
@@ -149,9 +133,9 @@ def test_heights_stored_as_float16_read_as_float32():
         back.color[0, 0, 0] = 1  # the memory is read-only
 
 
-def test_consecutive_transitions_share_state_arrays():
+def test_consecutive_transitions_share_state_arrays(transition_chain):
     replay = PrioritizedReplay(capacity=16, alpha=1.0, eps=1e-3, seed=0)
-    transitions = chain(10)
+    transitions = transition_chain(10)
     for t in transitions:
         replay.add(t)
     items = replay.state_dict()["items"]
@@ -165,9 +149,9 @@ def test_consecutive_transitions_share_state_arrays():
     assert shared_size < 0.7 * separate_size
 
 
-def test_state_round_trip_samples_identically():
+def test_state_round_trip_samples_identically(transition_chain):
     replay = PrioritizedReplay(capacity=6, alpha=0.6, eps=1e-3, seed=5)
-    for i, t in enumerate(chain(9)):
+    for i, t in enumerate(transition_chain(9)):
         replay.add(t, priority=float(i % 4))
     replay.sample(2, beta=0.4)  # advance the generator before saving
     state = pickle.loads(pickle.dumps(replay.state_dict()))

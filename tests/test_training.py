@@ -134,6 +134,29 @@ def test_resume_continues_with_the_runs_own_preset(tmp_path):
     assert stored["train"]["episodes"] == 2  # the new budget is the run's from now on
 
 
+@pytest.mark.slow
+def test_a_resumed_run_trains_exactly_as_one_that_never_stopped(tmp_path, one_thread):
+    from gsctl.training import Trainer
+
+    config = smoke().with_overrides(train={"episodes": 3, "seed": 3})
+    straight, stopped = tmp_path / "straight", tmp_path / "stopped"
+    Trainer(config, straight).run()
+    first = Trainer(config, stopped)
+    first.run(stop=lambda: first.episode >= 2)
+    # The replay memory went to disk as chunks of transitions, none written twice.
+    chunks = sorted((stopped / "checkpoints" / "replay").glob("items-*.pt"))
+    firsts = [int(path.name.split("-")[1]) for path in chunks]
+    assert chunks and firsts == sorted(set(firsts))
+    Trainer(config, stopped, resume=True).run()
+
+    def rows(run: Path, name: str) -> list[dict[str, str]]:
+        return [{k: v for k, v in r.items() if k != "wall_s"} for r in read_csv(run / name)]
+
+    assert [r["episode"] for r in rows(stopped, "episodes.csv")] == ["0", "1", "2"]
+    assert rows(stopped, "episodes.csv") == rows(straight, "episodes.csv")
+    assert rows(stopped, "steps.csv") == rows(straight, "steps.csv")
+
+
 def _wait_for_episodes(path: Path, count: int, proc: subprocess.Popen, limit_s: float) -> None:
     deadline = time.monotonic() + limit_s
     while time.monotonic() < deadline:

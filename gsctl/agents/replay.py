@@ -141,6 +141,7 @@ class PrioritizedReplay:
         self._priorities = np.zeros(capacity, dtype=np.float64)
         self._size = 0
         self._position = 0
+        self._added = 0
         self._rng = np.random.default_rng(seed)
 
     def __len__(self) -> int:
@@ -173,6 +174,7 @@ class PrioritizedReplay:
         self._priorities[slot] = p
         self._position = (self._position + 1) % self.capacity
         self._size = min(self._size + 1, self.capacity)
+        self._added += 1
         return slot
 
     def sample(self, k: int, beta: float) -> tuple[np.ndarray, list[Transition], np.ndarray]:
@@ -213,7 +215,9 @@ class PrioritizedReplay:
         return self._items[index].transition()  # type: ignore[union-attr]
 
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue identically: items, priorities, position, RNG state.
+        """Everything needed to continue identically: items, priorities, position, RNG state,
+        and `added`, the transitions ever added (which numbers each slot's item in the order
+        of addition, for gsctl.replay_files).
 
         Items are plain dicts of numpy arrays and numbers; consecutive transitions
         share their state arrays, which pickling keeps as one copy.
@@ -225,6 +229,7 @@ class PrioritizedReplay:
             "items": [item.to_dict() for item in self._items[: self._size]],  # type: ignore[union-attr]
             "priorities": self._priorities[: self._size].copy(),
             "position": self._position,
+            "added": self._added,
             "rng": self._rng.bit_generator.state,
         }
 
@@ -264,6 +269,8 @@ class PrioritizedReplay:
         self._priorities[: len(items)] = priorities
         self._size = len(items)
         self._position = int(state["position"]) % self.capacity
+        # A state saved before `added` existed numbers its items from 0.
+        self._added = int(state.get("added", len(items)))
         self._rng = np.random.default_rng()
         self._rng.bit_generator.state = state["rng"]
 

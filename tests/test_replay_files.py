@@ -1,0 +1,115 @@
+"""The replay memory on disk: replay.pt plus chunk files written once, exact round trips."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from gsctl.agents.replay import PrioritizedReplay
+from gsctl.checkpoints import CheckpointError
+from gsctl.replay_files import CHUNK_FOLDER, ReplayFiles
+
+
+def _memory(transitions, capacity=8):
+    replay = PrioritizedReplay(capacity=capacity, alpha=0.6, eps=1e-3, seed=3)
+    for i, t in enumerate(transitions):
+        replay.add(t, priority=0.1 * (i + 1))
+    return replay
+
+
+def _loaded(folder, capacity=8):
+    data = ReplayFiles(folder).load()
+    replay = PrioritizedReplay(capacity=capacity, alpha=0.6, eps=1e-3, seed=99)
+    replay.load_state_dict(data["replay"])
+    return data["episode"], replay
+
+
+def _same(a: PrioritizedReplay, b: PrioritizedReplay) -> None:
+    assert len(a) == len(b)
+    np.testing.assert_array_equal(a.priorities, b.priorities)
+    for slot in range(len(a)):
+        x, y = a.transition(slot), b.transition(slot)
+        assert (x.reward, x.action) == (y.reward, y.action)
+        np.testing.assert_array_equal(x.color, y.color)
+        np.testing.assert_array_equal(x.next_height, y.next_height)
+    # The same random stream: the same batches from here on.
+    for _ in range(3):
+        np.testing.assert_array_equal(a.sample(3, 0.4)[0], b.sample(3, 0.4)[0])
+
+
+def test_each_save_writes_the_new_transitions_once_and_loads_exactly(tmp_path, transition_chain):
+    transitions = transition_chain(19)
+    files = ReplayFiles(tmp_path)
+    replay = _memory(transitions[:5])
+    files.save(1, replay.state_dict())
+    for t in transitions[5:11]:  # past the capacity of 8: the ring wraps
+        replay.add(t)
+    files.save(2, replay.state_dict())
+    chunks = sorted(p.name for p in (tmp_path / CHUNK_FOLDER).iterdir())
+    assert [c[:25] for c in chunks] == ["items-000000000-000000004", "items-000000005-000000010"]
+    episode, loaded = _loaded(tmp_path)
+    assert episode == 2
+    _same(replay, loaded)
+    # Once the ring has overwritten every transition of a chunk, the chunk goes; one with
+    # some transitions still in the ring stays.
+    for t in transitions[11:17]:
+        replay.add(t)
+    files.save(3, replay.state_dict())
+    chunks = sorted(p.name[:25] for p in (tmp_path / CHUNK_FOLDER).iterdir())
+    assert chunks == ["items-000000005-000000010", "items-000000011-000000016"]
+    _same(replay, _loaded(tmp_path)[1])
+    for t in transitions[17:19]:
+        replay.add(t)
+    files.save(4, replay.state_dict())
+    chunks = sorted(p.name[:25] for p in (tmp_path / CHUNK_FOLDER).iterdir())
+    assert chunks == ["items-000000011-000000016", "items-000000017-000000018"]
+    _same(replay, _loaded(tmp_path)[1])
+
+
+def test_a_resumed_run_goes_on_writing_only_its_new_transitions(tmp_path, transition_chain):
+    transitions = transition_chain(12)
+    replay = _memory(transitions[:6])
+    ReplayFiles(tmp_path).save(1, replay.state_dict())
+    files = ReplayFiles(tmp_path)  # a new process
+    data = files.load()
+    resumed = PrioritizedReplay(capacity=8, alpha=0.6, eps=1e-3, seed=5)
+    resumed.load_state_dict(data["replay"])
+    for t in transitions[6:9]:
+        resumed.add(t)
+        replay.add(t)
+    files.save(2, resumed.state_dict())
+    assert sorted(p.name[:25] for p in (tmp_path / CHUNK_FOLDER).iterdir()) == [
+        "items-000000000-000000005",
+        "items-000000006-000000008",
+    ]
+    _same(replay, _loaded(tmp_path)[1])
+
+
+def test_a_save_killed_before_replay_pt_leaves_the_last_memory_whole(tmp_path, transition_chain):
+    replay = _memory(transition_chain(4))
+    files = ReplayFiles(tmp_path)
+    files.save(1, replay.state_dict())
+    # What a kill between the chunk and replay.pt leaves: a chunk nobody names.
+    stray = tmp_path / CHUNK_FOLDER / "items-000000004-000000006-deadbeef.pt"
+    torch.save([{"reward": -1.0}], stray)
+    _same(replay, _loaded(tmp_path)[1])
+    replay.add(transition_chain(5)[4])
+    files.save(2, replay.state_dict())
+    assert not stray.exists()
+
+
+def test_a_replay_pt_holding_its_transitions_still_loads(tmp_path, transition_chain):
+    replay = _memory(transition_chain(6))
+    torch.save({"episode": 4, "replay": replay.state_dict()}, tmp_path / "replay.pt")
+    episode, loaded = _loaded(tmp_path)
+    assert episode == 4
+    _same(replay, loaded)
+
+
+def test_a_missing_chunk_is_named(tmp_path, transition_chain):
+    ReplayFiles(tmp_path).save(1, _memory(transition_chain(3)).state_dict())
+    (chunk,) = (tmp_path / CHUNK_FOLDER).iterdir()
+    chunk.unlink()
+    with pytest.raises(CheckpointError, match=f"{chunk.name}: missing"):
+        ReplayFiles(tmp_path).load()
