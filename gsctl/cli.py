@@ -71,10 +71,9 @@ from gsctl.evaluation import (
     run_evaluation,
 )
 from gsctl.export import export_checkpoint
-from gsctl.paired import PAIRED_COLUMNS, paired_rows
+from gsctl.paired import write_paired
 from gsctl.pretrain import run_pretrain
 from gsctl.recording import EpisodeRecorder
-from gsctl.results import write_csv
 from gsctl.sim.scenario_check import check_scenario, render_scenario
 from gsctl.sim.shapes import write_decomposition
 from gsctl.tensorboard_log import TENSORBOARD_OFF, open_tensorboard
@@ -763,9 +762,8 @@ def paired(
 ) -> None:
     """Compare two evaluations of the same scenes episode by episode (A - B, standard error)."""
     with user_errors():
-        rows = paired_rows(a, b)
         path = out or Path("results") / f"paired-{_stamp()}.csv"
-        write_csv(path, PAIRED_COLUMNS, rows)
+        rows = write_paired(a, b, path)
         console.print(_paired_table(rows, a, b))
         console.print(f"wrote {path}")
 
@@ -780,7 +778,6 @@ def _paired_table(rows: list[dict[str, Any]], a: Path, b: Path) -> Table:
     for name in ("category", "metric", "pairs", "A", "B", "A - B", "± 95%", "A ahead / B ahead"):
         table.add_column(name, justify="left" if name in ("category", "metric") else "right")
     for row in rows:
-        ci = row["difference_ci95"]
         table.add_row(
             row["category"],
             row["metric"].replace("_", " "),
@@ -788,7 +785,7 @@ def _paired_table(rows: list[dict[str, Any]], a: Path, b: Path) -> Table:
             _fmt(row["a_mean"]),
             _fmt(row["b_mean"]),
             _fmt(row["difference"]),
-            "-" if ci != ci else f"{ci:.3f}",
+            _fmt(row["difference_ci95"]),
             f"{row['a_ahead']} / {row['b_ahead']}",
         )
     return table

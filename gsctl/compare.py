@@ -72,10 +72,9 @@ from gsctl.evaluation import (
     SUMMARY_COLUMNS,
     PolicySpec,
     ProgressLines,
+    kept_summary,
     plan_jobs,
     run_evaluation,
-    run_stamp,
-    stored_rows,
 )
 from gsctl.model.backbones import apply_state_dict, build_trunk, read_state_dict
 from gsctl.results import atomic_write_text, read_csv, write_csv
@@ -925,24 +924,23 @@ def run_compare(
         trained = _episodes_done(item.run_dir) if item is not None else 0
         folder = out / "eval" / variant
         stamp = {"train_episodes": trained}
-        if stored_rows(folder, run_stamp(spec, episode_jobs, stamp), episode_jobs) is not None:
+        summary = kept_summary(folder, spec, episode_jobs, chosen, stamp)
+        if summary is not None:
             log(f"evaluation of {variant} kept: {folder} holds these episodes of this policy")
-            on_row = None
         else:
             log(f"evaluating {variant}: {len(episode_jobs)} episodes (seed {eval_seed})")
             on_row = _evaluation_progress(variant, len(episode_jobs), log, progress)
-        summary = run_evaluation(
-            spec,
-            episode_jobs,
-            chosen,
-            folder,
-            command,
-            workers=jobs,
-            progress=on_row,
-            address=address,
-            reuse=True,
-            extra=stamp,
-        )
+            summary = run_evaluation(
+                spec,
+                episode_jobs,
+                chosen,
+                folder,
+                command,
+                workers=jobs,
+                progress=on_row,
+                address=address,
+                extra=stamp,
+            )
         summaries[variant] = summary
         for row in summary:
             table_rows.append(

@@ -552,7 +552,6 @@ def run_evaluation(
     hook: EpisodeHook | None = None,
     progress: Callable[[dict[str, Any]], None] | None = None,
     address: str | None = None,
-    reuse: bool = False,
     extra: Mapping[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """Evaluate, then write episodes.csv, summary.csv and run.json into `out`.
@@ -567,18 +566,12 @@ def run_evaluation(
         hook: watches the first episode (in-process only).
         progress: called with each finished episode's row.
         address: the Ray cluster of the workers (None: a local instance).
-        reuse: keep the episodes already in `out` when its run.json and episodes.csv say
-            they are these jobs, played by this policy under these rules and feed with
-            the same `extra` (see `stored_rows`); nothing runs then.
-        extra: further keys for run.json, part of what `reuse` compares.
+        extra: further keys for run.json (what `kept_summary` compares besides the rest).
 
     Returns:
         The summary rows.
     """
     stamp = run_stamp(spec, jobs, extra or {})
-    rows = stored_rows(out, stamp, jobs) if reuse else None
-    if rows is not None:
-        return summarize(rows, categories)
     # A run.json left from an earlier evaluation must not vouch for the new rows.
     (Path(out) / "run.json").unlink(missing_ok=True)
     rows = evaluate(spec, jobs, workers, hook, progress, address)
@@ -603,6 +596,19 @@ def run_stamp(
     }
 
 
+def kept_summary(
+    out: Path,
+    spec: PolicySpec,
+    jobs: Sequence[EpisodeJob],
+    categories: Sequence[str],
+    extra: Mapping[str, Any],
+) -> list[dict[str, Any]] | None:
+    """The summary rows of the evaluation already in `out`, when `run_evaluation(spec, jobs,
+    ..., extra=extra)` would play the same episodes the same way (`stored_rows`); else None."""
+    rows = stored_rows(out, run_stamp(spec, jobs, extra), jobs)
+    return None if rows is None else summarize(rows, categories)
+
+
 def stored_rows(
     out: Path, stamp: Mapping[str, Any], jobs: Sequence[EpisodeJob]
 ) -> list[dict[str, Any]] | None:
@@ -623,16 +629,9 @@ def stored_rows(
         rows = read_csv(Path(out) / "episodes.csv")
     except (GsctlError, OSError):
         return None
-    wanted = {
-        "policy": stamp["policy"],
-        "checkpoint": stamp["checkpoint"],
-        "rules": stamp["rules"],
-        "feed": stamp["feed"],
-        "episodes": stamp["episodes"],
-        "seed_of_first_episode": stamp["first_seed"],
-        **stamp["extra"],
-    }
-    if any(info.get(key) != value for key, value in wanted.items()):
+    # The episodes and their seeds are compared with episodes.csv below, the rest here.
+    wanted = {key: stamp[key] for key in ("policy", "checkpoint", "rules", "feed")}
+    if any(info.get(key) != value for key, value in {**wanted, **stamp["extra"]}.items()):
         return None
     planned = [(j.category, Path(j.scenario).stem if j.scenario else "", j.episode, j.seed)
                for j in jobs]  # fmt: skip

@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from gsctl.config import CATEGORIES, EVAL_DENSITIES, Z95
+from gsctl.config import EVAL_DENSITIES, Z95
 from gsctl.errors import GsctlError
-from gsctl.results import read_csv, read_run_json
+from gsctl.results import read_csv, read_run_json, write_csv
 
 PAIRED_METRICS: dict[str, str] = {
     "success_rate": "success_rate",
@@ -88,8 +88,8 @@ def _value(row: dict[str, str], metric: str) -> float:
 
 
 def _order(categories: set[str]) -> list[str]:
-    known = [c for c in (*CATEGORIES, *EVAL_DENSITIES) if c in categories]
-    known = list(dict.fromkeys(known))
+    """Table 1's categories in its order (EVAL_DENSITIES begins with them), then the rest."""
+    known = [c for c in EVAL_DENSITIES if c in categories]
     return known + sorted(categories - set(known))
 
 
@@ -167,3 +167,10 @@ def _compare(
         "a": label_a,
         "b": label_b,
     }
+
+
+def write_paired(a: Path, b: Path, out: Path) -> list[dict[str, Any]]:
+    """`paired_rows(a, b)`, written to `out` as paired.csv (atomically); returns the rows."""
+    rows = paired_rows(a, b)
+    write_csv(out, PAIRED_COLUMNS, rows)
+    return rows

@@ -55,8 +55,8 @@ class ReplayFiles:
     def __init__(self, folder: Path) -> None:
         self.path = Path(folder) / "replay.pt"
         self.chunk_folder = Path(folder) / CHUNK_FOLDER
-        self._chunks: list[_Chunk] | None = None
-        """The chunks of the last save or load by this object; None before either."""
+        self._chunks: list[_Chunk] = []
+        """The chunks of the last save or load by this object."""
         self._written = 0
         """Transitions numbered below this are in `_chunks`."""
 
@@ -70,8 +70,8 @@ class ReplayFiles:
         numbers = _numbers(state)
         added = int(state["added"])
         oldest = added - len(numbers)
-        chunks = [c for c in self._chunks or [] if c[1] >= oldest]
-        start = max(self._written, oldest) if self._chunks is not None else oldest
+        chunks = [c for c in self._chunks if c[1] >= oldest]
+        start = max(self._written, oldest)
         new = sorted((n, slot) for slot, n in enumerate(numbers) if n >= start)
         if new:
             name = f"items-{new[0][0]:09d}-{new[-1][0]:09d}-{secrets.token_hex(4)}.pt"
@@ -117,11 +117,12 @@ class ReplayFiles:
                     f"{path}: {len(items)} transitions, {self.path} says {last - first + 1}"
                 )
             by_number.update(zip(range(first, last + 1), items, strict=True))
-        missing = [n for n in _numbers(state) if n not in by_number]
+        numbers = _numbers(state)
+        missing = [n for n in numbers if n not in by_number]
         if missing:
             raise CheckpointError(f"{self.path}: no chunk holds transition {missing[0]}")
         state = dict(state)
-        state["items"] = [by_number[n] for n in _numbers(state)]
+        state["items"] = [by_number[n] for n in numbers]
         del state["chunks"]
         self._chunks = [(int(f), int(la), str(n)) for f, la, n in data["replay"]["chunks"]]
         self._written = int(state["added"])

@@ -283,9 +283,17 @@ def test_an_evaluation_folder_is_kept_only_for_the_same_episodes_policy_and_stam
         return _fake_rows(jobs)
 
     monkeypatch.setattr(evaluation, "evaluate", fake_evaluate)
-    args = (spec, jobs, ["min", "max"], tmp_path, "gsctl compare")
-    first = evaluation.run_evaluation(*args, reuse=True, extra={"train_episodes": 5})
-    again = evaluation.run_evaluation(*args, reuse=True, extra={"train_episodes": 5})
+    categories = ["min", "max"]
+
+    def kept_or_played(spec, jobs, extra):
+        """What compare does for a variant: keep the folder's evaluation, else play it."""
+        kept = evaluation.kept_summary(tmp_path, spec, jobs, categories, extra)
+        if kept is not None:
+            return kept
+        return evaluation.run_evaluation(spec, jobs, categories, tmp_path, "c", extra=extra)
+
+    first = kept_or_played(spec, jobs, {"train_episodes": 5})
+    again = kept_or_played(spec, jobs, {"train_episodes": 5})
     assert played == [6]
     # The rows read back summarise as the rows played did (to the CSV's 6 digits).
     for a, b in zip(first, again, strict=True):
@@ -301,14 +309,12 @@ def test_an_evaluation_folder_is_kept_only_for_the_same_episodes_policy_and_stam
     assert rows[4]["completed"] is True and rows[3]["completed"] is False
     assert math.isnan(rows[0]["grasp_success"]) and rows[1]["placed"] == 1
     # Trained further, other scenes, other rules: played again.
-    evaluation.run_evaluation(*args, reuse=True, extra={"train_episodes": 6})
+    kept_or_played(spec, jobs, {"train_episodes": 6})
     other = plan_jobs(["min", "max"], [], 3, 2000)
-    evaluation.run_evaluation(spec, other, ["min", "max"], tmp_path, "c", reuse=True,
-                              extra={"train_episodes": 6})  # fmt: skip
+    kept_or_played(spec, other, {"train_episodes": 6})
     paper = PolicySpec(kind="random", config=smoke())
-    evaluation.run_evaluation(paper, other, ["min", "max"], tmp_path, "c", reuse=True,
-                              extra={"train_episodes": 6})  # fmt: skip
+    kept_or_played(paper, other, {"train_episodes": 6})
     assert played == [6, 6, 6, 6]
-    # Without reuse (eval, test-clutter) every call plays.
-    evaluation.run_evaluation(paper, other, ["min", "max"], tmp_path, "c")
+    # Without the check (eval, test-clutter) every call plays.
+    evaluation.run_evaluation(paper, other, categories, tmp_path, "c")
     assert played == [6, 6, 6, 6, 6]

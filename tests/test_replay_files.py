@@ -25,6 +25,11 @@ def _loaded(folder, capacity=8):
     return data["episode"], replay
 
 
+def _chunk_ranges(folder):
+    """The chunk files in `folder`, by the transition numbers they hold (token left off)."""
+    return sorted(path.name[:25] for path in (folder / CHUNK_FOLDER).iterdir())
+
+
 def _same(a: PrioritizedReplay, b: PrioritizedReplay) -> None:
     assert len(a) == len(b)
     np.testing.assert_array_equal(a.priorities, b.priorities)
@@ -46,8 +51,7 @@ def test_each_save_writes_the_new_transitions_once_and_loads_exactly(tmp_path, t
     for t in transitions[5:11]:  # past the capacity of 8: the ring wraps
         replay.add(t)
     files.save(2, replay.state_dict())
-    chunks = sorted(p.name for p in (tmp_path / CHUNK_FOLDER).iterdir())
-    assert [c[:25] for c in chunks] == ["items-000000000-000000004", "items-000000005-000000010"]
+    assert _chunk_ranges(tmp_path) == ["items-000000000-000000004", "items-000000005-000000010"]
     episode, loaded = _loaded(tmp_path)
     assert episode == 2
     _same(replay, loaded)
@@ -56,14 +60,12 @@ def test_each_save_writes_the_new_transitions_once_and_loads_exactly(tmp_path, t
     for t in transitions[11:17]:
         replay.add(t)
     files.save(3, replay.state_dict())
-    chunks = sorted(p.name[:25] for p in (tmp_path / CHUNK_FOLDER).iterdir())
-    assert chunks == ["items-000000005-000000010", "items-000000011-000000016"]
+    assert _chunk_ranges(tmp_path) == ["items-000000005-000000010", "items-000000011-000000016"]
     _same(replay, _loaded(tmp_path)[1])
     for t in transitions[17:19]:
         replay.add(t)
     files.save(4, replay.state_dict())
-    chunks = sorted(p.name[:25] for p in (tmp_path / CHUNK_FOLDER).iterdir())
-    assert chunks == ["items-000000011-000000016", "items-000000017-000000018"]
+    assert _chunk_ranges(tmp_path) == ["items-000000011-000000016", "items-000000017-000000018"]
     _same(replay, _loaded(tmp_path)[1])
 
 
@@ -79,10 +81,7 @@ def test_a_resumed_run_goes_on_writing_only_its_new_transitions(tmp_path, transi
         resumed.add(t)
         replay.add(t)
     files.save(2, resumed.state_dict())
-    assert sorted(p.name[:25] for p in (tmp_path / CHUNK_FOLDER).iterdir()) == [
-        "items-000000000-000000005",
-        "items-000000006-000000008",
-    ]
+    assert _chunk_ranges(tmp_path) == ["items-000000000-000000005", "items-000000006-000000008"]
     _same(replay, _loaded(tmp_path)[1])
 
 
