@@ -161,9 +161,11 @@ def test_actors_play_the_sequential_runs_scenes_and_the_learner_takes_them_in_or
     assert trainer.run() == 4
     rows = check_logs(tmp_path / "run", 4)
     assert {r["actor"] for r in rows} <= {"0", "1"}
-    assert int(rows[0]["weights_version"]) == 0
-    # Actors load new weights between the actions of an episode, not only between episodes.
     steps = read_csv(tmp_path / "run" / "steps.csv")
+    # The run's first decision is the initial weights' (version 0); which episode it falls
+    # in depends on which actor is ready first.
+    assert min(int(s["weights_version"]) for s in steps) == 0
+    # Actors load new weights between the actions of an episode, not only between episodes.
     first = {r["episode"]: int(r["weights_version"]) for r in rows}
     assert any(int(s["weights_version"]) > first[s["episode"]] for s in steps)
     for row in rows:
