@@ -534,18 +534,25 @@ def train_variants(
         lines = Queue()
         task = ray.remote(num_cpus=1)(_train_worker)
         updates = progress is not None
-        pending = [
-            task.remote(
-                item.variant,
-                item.config,
-                item.run_dir,
-                resume[item.variant],
-                threads,
-                lines,
-                updates,
-            )
-            for item in to_train
-        ]
+        waiting = list(to_train)
+        pending: list[Any] = []
+
+        def submit() -> None:
+            # Only `workers` tasks are ever submitted: a task blocked in a queue put hands
+            # its CPU back to Ray, which would start another run on the same cores.
+            while waiting and len(pending) < workers:
+                item = waiting.pop(0)
+                pending.append(
+                    task.remote(
+                        item.variant,
+                        item.config,
+                        item.run_dir,
+                        resume[item.variant],
+                        threads,
+                        lines,
+                        updates,
+                    )
+                )
 
         def deliver(message: str | tuple[str, int, int, str]) -> None:
             if isinstance(message, tuple):
@@ -554,6 +561,7 @@ def train_variants(
             else:
                 log(message)
 
+        submit()
         while pending:
             with contextlib.suppress(Empty):
                 deliver(lines.get(timeout=POLL_S))
@@ -561,6 +569,7 @@ def train_variants(
             for ref in done:
                 variant, episodes = ray.get(ref)
                 log(f"  {variant}: done, {episodes} episodes")
+            submit()
         while not lines.empty():
             deliver(lines.get())
 

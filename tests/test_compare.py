@@ -338,3 +338,32 @@ def test_a_stopped_compare_keeps_the_evaluations_it_finished(
     run_compare(["heuristic"], config, 1, 2, 0, out, [], "", 1, lines.append, categories=["min"])
     assert any(line.startswith("evaluating heuristic: 2 episodes") for line in lines), lines
     assert len(read_csv(out / "eval" / "heuristic" / "episodes.csv")) == 2
+
+
+@pytest.mark.slow
+def test_parallel_training_runs_no_more_variants_at_once_than_jobs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import time
+
+    from gsctl import compare
+
+    def fake_worker(variant, config, run_dir, resume, threads, lines, updates):
+        # Each queue put blocks in Ray; Ray lends the task's CPU out meanwhile.
+        start = time.time()
+        for i in range(20):
+            lines.put(f"{variant} line {i}")
+            time.sleep(0.05)
+        (tmp_path / f"{variant}.span").write_text(f"{start} {time.time()}")
+        return variant, 0
+
+    monkeypatch.setattr(compare, "_train_worker", fake_worker)
+    names = ["gs", "baseline", "resnet", "no-depth"]
+    to_train = [Learned(v, smoke(), tmp_path / "runs" / v, False) for v in names]
+    lines: list[str] = []
+    compare.train_variants(to_train, 2, lines.append)
+    spans = [tuple(map(float, (tmp_path / f"{v}.span").read_text().split())) for v in names]
+    for start, _ in spans:
+        running = sum(1 for s, e in spans if s <= start < e)
+        assert running <= 2, (start, spans)
+    assert sum(line.endswith("done, 0 episodes") for line in lines) == 4
