@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from pathlib import Path
 
 import cv2
@@ -19,6 +20,7 @@ from gsctl.compare import (
     curve_rows,
     match_runs,
     run_compare,
+    train_variants,
     training_rows,
     variant_config,
 )
@@ -344,10 +346,6 @@ def test_a_stopped_compare_keeps_the_evaluations_it_finished(
 def test_parallel_training_runs_no_more_variants_at_once_than_jobs(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import time
-
-    from gsctl import compare
-
     def fake_worker(variant, config, run_dir, resume, threads, lines, updates):
         # Each queue put blocks in Ray; Ray lends the task's CPU out meanwhile.
         start = time.time()
@@ -357,11 +355,11 @@ def test_parallel_training_runs_no_more_variants_at_once_than_jobs(
         (tmp_path / f"{variant}.span").write_text(f"{start} {time.time()}")
         return variant, 0
 
-    monkeypatch.setattr(compare, "_train_worker", fake_worker)
+    monkeypatch.setattr("gsctl.compare._train_worker", fake_worker)
     names = ["gs", "baseline", "resnet", "no-depth"]
     to_train = [Learned(v, smoke(), tmp_path / "runs" / v, False) for v in names]
     lines: list[str] = []
-    compare.train_variants(to_train, 2, lines.append)
+    train_variants(to_train, 2, lines.append)
     spans = [tuple(map(float, (tmp_path / f"{v}.span").read_text().split())) for v in names]
     for start, _ in spans:
         running = sum(1 for s, e in spans if s <= start < e)
