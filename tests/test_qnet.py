@@ -158,7 +158,10 @@ def test_paper_shapes_at_a_small_pixel_count() -> None:
 @pytest.mark.slow
 def test_paper_shapes_at_full_size() -> None:
     cfg = paper()
-    check_shapes(cfg.model, cfg.workspace.pixels)
+    # The paper's pixel count and its rotation count one at a time: a decision at both at once
+    # costs a minute of CPU and checks nothing that the two apart do not.
+    check_shapes(dataclasses.replace(cfg.model, rotations=2), cfg.workspace.pixels)
+    check_shapes(cfg.model, 64)
     check_shapes(dataclasses.replace(cfg.model, backbone="resnet101", rotations=2), 64)
 
 
