@@ -158,8 +158,8 @@ def test_paper_shapes_at_a_small_pixel_count() -> None:
 @pytest.mark.slow
 def test_paper_shapes_at_full_size() -> None:
     cfg = paper()
-    # The paper's pixel count and its rotation count one at a time: a decision at both at once
-    # costs a minute of CPU and checks nothing that the two apart do not.
+    # One dimension at a time (224 px with two rotations, all 16 rotations at 64 px): both at
+    # once is a whole paper decision, over a minute of CPU, through the same code.
     check_shapes(dataclasses.replace(cfg.model, rotations=2), cfg.workspace.pixels)
     check_shapes(cfg.model, 64)
     check_shapes(dataclasses.replace(cfg.model, backbone="resnet101", rotations=2), 64)
