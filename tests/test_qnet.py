@@ -159,7 +159,7 @@ def test_paper_shapes_at_a_small_pixel_count() -> None:
 def test_paper_shapes_at_full_size() -> None:
     cfg = paper()
     # One dimension at a time (224 px with two rotations, all 16 rotations at 64 px): both at
-    # once is a whole paper decision, over a minute of CPU, through the same code.
+    # once is a whole paper decision (9.6 s in `gsctl bench` on the Xeon) through the same code.
     check_shapes(dataclasses.replace(cfg.model, rotations=2), cfg.workspace.pixels)
     check_shapes(cfg.model, 64)
     check_shapes(dataclasses.replace(cfg.model, backbone="resnet101", rotations=2), 64)
