@@ -12,14 +12,19 @@ transitions one episode adds. So the memory is split:
     checkpoints/replay/items-F-L-TOKEN.pt       transitions number F..L (in the order they
                                                 were added), written once.
 
-A save writes the transitions added since the last save as one new chunk, then replay.pt
-(atomically), then deletes the chunks replay.pt no longer names (every transition in them
-overwritten in the ring). Killed at any moment, replay.pt names complete chunks only. A
-replay.pt written before the split holds its transitions itself and still loads.
+A save writes the transitions added since the last save as one new chunk, moves the
+last replay.pt to replay.prev.pt, writes the new replay.pt (atomically) with a fresh
+`token`, and deletes the chunks that neither file names (every transition in them
+overwritten in the ring). The trainer then writes latest.pt with that token. A kill
+between the two files leaves a replay.pt one save ahead of latest.pt; the load picks
+the file whose token latest.pt names, so the pair always matches. Killed at any moment,
+both files name complete chunks only. A replay.pt written before the split holds its
+transitions itself and still loads; one written before the token is matched by episode.
 """
 
 from __future__ import annotations
 
+import os
 import secrets
 from pathlib import Path
 from typing import Any
@@ -30,6 +35,9 @@ from gsctl.checkpoints import CheckpointError, save_torch
 
 CHUNK_FOLDER = "replay"
 """Folder of the chunk files, inside a run's checkpoints/ folder."""
+
+PREVIOUS_NAME = "replay.prev.pt"
+"""The replay.pt before the last save, kept until the next one."""
 
 _Chunk = tuple[int, int, str]
 """First and last transition number in a chunk, and its file name."""
@@ -46,7 +54,7 @@ def _numbers(state: dict[str, Any]) -> list[int]:
 
 
 class ReplayFiles:
-    """replay.pt and its chunk files in one run's checkpoints/ folder.
+    """replay.pt, the one before it and their chunk files in one run's checkpoints/ folder.
 
     Args:
         folder: the run's checkpoints/ folder.
@@ -54,23 +62,28 @@ class ReplayFiles:
 
     def __init__(self, folder: Path) -> None:
         self.path = Path(folder) / "replay.pt"
+        self.previous = Path(folder) / PREVIOUS_NAME
         self.chunk_folder = Path(folder) / CHUNK_FOLDER
         self._chunks: list[_Chunk] = []
         """The chunks of the last save or load by this object."""
         self._written = 0
         """Transitions numbered below this are in `_chunks`."""
 
-    def save(self, episode: int, state: dict[str, Any]) -> None:
+    def save(self, episode: int, state: dict[str, Any]) -> str:
         """Write the memory of the latest.pt of `episode`.
 
         Args:
             episode: episodes finished, as in latest.pt's progress.
             state: `PrioritizedReplay.state_dict()` (items in slot order, with `added`).
+
+        Returns:
+            The new replay.pt's token, for latest.pt's `progress["replay_token"]`.
         """
         numbers = _numbers(state)
         added = int(state["added"])
         oldest = added - len(numbers)
-        chunks = [c for c in self._chunks if c[1] >= oldest]
+        kept = self._chunks
+        chunks = [c for c in kept if c[1] >= oldest]
         start = max(self._written, oldest)
         new = sorted((n, slot) for slot, n in enumerate(numbers) if n >= start)
         if new:
@@ -81,40 +94,64 @@ class ReplayFiles:
             chunks.append((new[0][0], new[-1][0], name))
         meta = {key: value for key, value in state.items() if key != "items"}
         meta["chunks"] = [list(chunk) for chunk in chunks]
-        save_torch({"episode": episode, "replay": meta}, self.path, pickle_protocol=4)
+        token = secrets.token_hex(8)
+        if self.path.is_file():
+            os.replace(self.path, self.previous)  # latest.pt still names it
+        data = {"episode": episode, "token": token, "replay": meta}
+        save_torch(data, self.path, pickle_protocol=4)
         self._chunks, self._written = chunks, added
-        named = {chunk[2] for chunk in chunks}
+        named = {chunk[2] for chunk in chunks} | {chunk[2] for chunk in kept}
         for path in self.chunk_folder.glob("items-*.pt"):
             if path.name not in named:
                 path.unlink(missing_ok=True)
+        return token
 
-    def load(self) -> dict[str, Any] | None:
-        """`{"episode": N, "replay": state}` with the transitions back in `state["items"]`,
-        or None without a replay.pt.
+    def load(self, episode: int, token: str | None = None) -> dict[str, Any] | None:
+        """The memory that belongs to a latest.pt: `{"episode": N, "replay": state}` with
+        the transitions back in `state["items"]`, or None without a replay.pt.
+
+        Args:
+            episode: latest.pt's `progress["episode"]`.
+            token: latest.pt's `progress["replay_token"]` (None in a latest.pt written
+                before the token: the file of the same episode is taken).
 
         Raises:
-            CheckpointError: a chunk that replay.pt names is missing or holds other
-                transitions than it says.
+            CheckpointError: neither replay.pt nor replay.prev.pt belongs to that latest.pt,
+                or a chunk that the file names is missing or holds other transitions than
+                it says.
         """
-        if not self.path.is_file():
+        found = [path for path in (self.path, self.previous) if path.is_file()]
+        if not found:
             return None
-        data = torch.load(self.path, map_location="cpu", weights_only=False)
+        for path in found:
+            data = torch.load(path, map_location="cpu", weights_only=False)
+            if token is not None and data.get("token") == token:
+                break
+            if token is None and data["episode"] == episode:
+                break
+        else:
+            raise CheckpointError(
+                f"{self.path}: not the replay memory of the latest.pt of episode {episode} "
+                f"(delete {self.path} to continue with an empty replay memory)"
+            )
+        if path == self.previous:
+            os.replace(self.previous, self.path)  # the newer replay.pt was never committed
         state = data["replay"]
         if "chunks" not in state:
             return data  # written before the split: the transitions are inside
         by_number: dict[int, Any] = {}
         for first, last, name in state["chunks"]:
-            path = self.chunk_folder / name
+            chunk = self.chunk_folder / name
             try:
-                items = torch.load(path, map_location="cpu", weights_only=False)
+                items = torch.load(chunk, map_location="cpu", weights_only=False)
             except OSError:
                 raise CheckpointError(
-                    f"{path}: missing (named by {self.path}; delete {self.path} to continue "
+                    f"{chunk}: missing (named by {self.path}; delete {self.path} to continue "
                     "with an empty replay memory)"
                 ) from None
             if len(items) != last - first + 1:
                 raise CheckpointError(
-                    f"{path}: {len(items)} transitions, {self.path} says {last - first + 1}"
+                    f"{chunk}: {len(items)} transitions, {self.path} says {last - first + 1}"
                 )
             by_number.update(zip(range(first, last + 1), items, strict=True))
         numbers = _numbers(state)

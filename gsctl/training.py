@@ -8,7 +8,8 @@ A run folder holds:
                        last finished episode (written every episode);
     checkpoints/replay.pt    the replay memory matching latest.pt, its transitions in
                        checkpoints/replay/ (gsctl.replay_files: each save writes the
-                       episode's new transitions only);
+                       episode's new transitions only; replay.prev.pt is the one
+                       before, for a kill between replay.pt and latest.pt);
     checkpoints/episode_NNNNN.pt   numbered weights every `checkpoint_every` episodes.
 
 Resume restarts from latest.pt: the episode that was running when the process
@@ -316,17 +317,15 @@ class Trainer(EpisodeHook):
         if data["config"].get("preset") != self.config.preset:
             raise CheckpointError(f"{latest}: checkpoint of another preset")
         learner_state = dict(data["learner"])
-        replay = self.replay_files.load()
+        progress = data["progress"]
+        replay = self.replay_files.load(progress["episode"], progress.get("replay_token"))
         if replay is not None:
-            if replay.get("episode") != data["progress"]["episode"]:
-                raise CheckpointError(f"{self.replay_files.path}: does not match {latest}")
             learner_state["replay"] = replay["replay"]
         learner_state["network"] = data["model"]
         try:
             self.learner.load_state_dict(learner_state)
         except (RuntimeError, KeyError, ValueError) as exc:
             raise CheckpointError(f"{latest}: does not fit this run's network ({exc})") from None
-        progress = data["progress"]
         self.episode = int(progress["episode"])
         self.wall_s = float(progress["wall_s"])
         self.rng.bit_generator.state = progress["rng"]
@@ -379,11 +378,12 @@ class Trainer(EpisodeHook):
         learner_state = self.learner.state_dict()
         replay = learner_state.pop("replay", None)
         learner_state.pop("network", None)  # stored once, as the checkpoint's "model"
+        if replay is not None:
+            # replay.pt first: latest.pt, written last, names the replay.pt it belongs to.
+            progress["replay_token"] = self.replay_files.save(self.episode, replay)
         payload = checkpoint_payload(
             self.config, self.learner.qnet.state_dict(), learner_state, progress
         )
-        if replay is not None:
-            self.replay_files.save(self.episode, replay)
         save_torch(payload, self.ckpt_dir / "latest.pt")
         every = self.config.train.checkpoint_every
         if numbered and every > 0 and self.episode % every == 0:

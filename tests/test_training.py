@@ -134,8 +134,13 @@ def test_resume_continues_with_the_runs_own_preset(tmp_path):
     assert stored["train"]["episodes"] == 2  # the new budget is the run's from now on
 
 
+class _Killed(Exception):
+    """Stands for a SIGKILL at one chosen point of a save."""
+
+
 @pytest.mark.slow
-def test_a_resumed_run_trains_exactly_as_one_that_never_stopped(tmp_path, one_thread):
+def test_a_resumed_run_trains_exactly_as_one_that_never_stopped(tmp_path, one_thread, monkeypatch):
+    from gsctl import training
     from gsctl.training import Trainer
 
     config = smoke().with_overrides(train={"episodes": 3, "seed": 3})
@@ -148,13 +153,29 @@ def test_a_resumed_run_trains_exactly_as_one_that_never_stopped(tmp_path, one_th
     firsts = [int(path.name.split("-")[1]) for path in chunks]
     assert chunks and firsts == sorted(set(firsts))
     Trainer(config, stopped, resume=True).run()
+    # Killed after the replay memory of episode 2 went to disk and before its latest.pt.
+    killed = tmp_path / "killed"
+    trainer = Trainer(config, killed)
+    real_save = training.save_torch
+
+    def save_or_die(obj, path, **kwargs):
+        if path.name == "latest.pt" and trainer.episode == 2:
+            raise _Killed
+        real_save(obj, path, **kwargs)
+
+    monkeypatch.setattr(training, "save_torch", save_or_die)
+    with pytest.raises(_Killed):
+        trainer.run()
+    monkeypatch.setattr(training, "save_torch", real_save)
+    Trainer(config, killed, resume=True).run()
 
     def rows(run: Path, name: str) -> list[dict[str, str]]:
         return [{k: v for k, v in r.items() if k != "wall_s"} for r in read_csv(run / name)]
 
-    assert [r["episode"] for r in rows(stopped, "episodes.csv")] == ["0", "1", "2"]
-    assert rows(stopped, "episodes.csv") == rows(straight, "episodes.csv")
-    assert rows(stopped, "steps.csv") == rows(straight, "steps.csv")
+    for run in (stopped, killed):
+        assert [r["episode"] for r in rows(run, "episodes.csv")] == ["0", "1", "2"]
+        assert rows(run, "episodes.csv") == rows(straight, "episodes.csv")
+        assert rows(run, "steps.csv") == rows(straight, "steps.csv")
 
 
 def _wait_for_episodes(path: Path, count: int, proc: subprocess.Popen, limit_s: float) -> None:
