@@ -21,11 +21,16 @@ def _memory(transitions, capacity=8):
     return replay
 
 
-def _loaded(folder, episode, token, capacity=8):
-    data = ReplayFiles(folder).load(episode, token)
-    replay = PrioritizedReplay(capacity=capacity, alpha=0.6, eps=1e-3, seed=99)
+def _restored(files, episode, token, seed=99):
+    """The episode and memory that `files` loads for the latest.pt of (episode, token)."""
+    data = files.load(episode, token)
+    replay = PrioritizedReplay(capacity=8, alpha=0.6, eps=1e-3, seed=seed)
     replay.load_state_dict(data["replay"])
     return data["episode"], replay
+
+
+def _loaded(folder, episode, token):
+    return _restored(ReplayFiles(folder), episode, token)
 
 
 def _chunk_ranges(folder):
@@ -81,9 +86,7 @@ def test_a_resumed_run_goes_on_writing_only_its_new_transitions(tmp_path, transi
     replay = _memory(transitions[:6])
     token = ReplayFiles(tmp_path).save(1, replay.state_dict())
     files = ReplayFiles(tmp_path)  # a new process
-    data = files.load(1, token)
-    resumed = PrioritizedReplay(capacity=8, alpha=0.6, eps=1e-3, seed=5)
-    resumed.load_state_dict(data["replay"])
+    _, resumed = _restored(files, 1, token, seed=5)
     for t in transitions[6:9]:
         resumed.add(t)
         replay.add(t)
@@ -121,10 +124,8 @@ def test_a_kill_between_replay_pt_and_latest_pt_resumes_with_the_memory_of_lates
         replay.add(t)
     files.save(2, replay.state_dict())  # killed here: latest.pt still names `committed`
     resumed = ReplayFiles(tmp_path)
-    data = resumed.load(1, committed)
-    assert data["episode"] == 1
-    memory = PrioritizedReplay(capacity=8, alpha=0.6, eps=1e-3, seed=99)
-    memory.load_state_dict(data["replay"])
+    episode, memory = _restored(resumed, 1, committed)
+    assert episode == 1
     _same(before, memory)
     # The resumed run plays episode 2 again; its save drops the abandoned one's chunk.
     for t in transitions[7:10]:
