@@ -132,7 +132,8 @@ class ReplayFiles:
         else:
             raise CheckpointError(
                 f"{self.path}: not the replay memory of the latest.pt of episode {episode} "
-                f"(delete {self.path} to continue with an empty replay memory)"
+                f"(delete {', '.join(str(p) for p in found)} to continue with an empty "
+                "replay memory)"
             )
         if path == self.previous:
             os.replace(self.previous, self.path)  # the newer replay.pt was never committed
