@@ -21,6 +21,13 @@ def _memory(transitions, capacity=8):
     return replay
 
 
+def _add(transitions, *memories):
+    """Add each transition to every memory, in order."""
+    for t in transitions:
+        for memory in memories:
+            memory.add(t)
+
+
 def _restored(files, episode, token, seed=99):
     """The episode and memory that `files` loads for the latest.pt of (episode, token)."""
     data = files.load(episode, token)
@@ -56,29 +63,25 @@ def test_each_save_writes_the_new_transitions_once_and_loads_exactly(tmp_path, t
     files = ReplayFiles(tmp_path)
     replay = _memory(transitions[:5])
     files.save(1, replay.state_dict())
-    for t in transitions[5:11]:  # past the capacity of 8: the ring wraps
-        replay.add(t)
-    token = files.save(2, replay.state_dict())
-    assert _chunk_ranges(tmp_path) == ["items-000000000-000000004", "items-000000005-000000010"]
-    episode, loaded = _loaded(tmp_path, 2, token)
-    assert episode == 2
-    _same(replay, loaded)
-    # A chunk goes once the ring has overwritten all its transitions and replay.prev.pt
-    # no longer names it; one with some transitions still in the ring stays.
-    for t in transitions[11:17]:
-        replay.add(t)
-    token = files.save(3, replay.state_dict())
-    assert _chunk_ranges(tmp_path) == [
-        "items-000000000-000000004", "items-000000005-000000010", "items-000000011-000000016"
+    # Past the capacity of 8 the ring wraps. A chunk goes once the ring has overwritten all
+    # its transitions and replay.prev.pt no longer names it; one with some transitions
+    # still in the ring stays.
+    steps = [
+        (2, transitions[5:11], ["items-000000000-000000004", "items-000000005-000000010"]),
+        (3, transitions[11:17], [
+            "items-000000000-000000004", "items-000000005-000000010", "items-000000011-000000016"
+        ]),
+        (4, transitions[17:19], [
+            "items-000000005-000000010", "items-000000011-000000016", "items-000000017-000000018"
+        ]),
     ]  # fmt: skip
-    _same(replay, _loaded(tmp_path, 3, token)[1])
-    for t in transitions[17:19]:
-        replay.add(t)
-    token = files.save(4, replay.state_dict())
-    assert _chunk_ranges(tmp_path) == [
-        "items-000000005-000000010", "items-000000011-000000016", "items-000000017-000000018"
-    ]  # fmt: skip
-    _same(replay, _loaded(tmp_path, 4, token)[1])
+    for number, added, chunks in steps:
+        _add(added, replay)
+        token = files.save(number, replay.state_dict())
+        assert _chunk_ranges(tmp_path) == chunks
+        episode, loaded = _loaded(tmp_path, number, token)
+        assert episode == number
+        _same(replay, loaded)
 
 
 def test_a_resumed_run_goes_on_writing_only_its_new_transitions(tmp_path, transition_chain):
@@ -87,9 +90,7 @@ def test_a_resumed_run_goes_on_writing_only_its_new_transitions(tmp_path, transi
     token = ReplayFiles(tmp_path).save(1, replay.state_dict())
     files = ReplayFiles(tmp_path)  # a new process
     _, resumed = _restored(files, 1, token, seed=5)
-    for t in transitions[6:9]:
-        resumed.add(t)
-        replay.add(t)
+    _add(transitions[6:9], resumed, replay)
     token = files.save(2, resumed.state_dict())
     assert _chunk_ranges(tmp_path) == ["items-000000000-000000005", "items-000000006-000000008"]
     _same(replay, _loaded(tmp_path, 2, token)[1])
@@ -120,17 +121,14 @@ def test_a_kill_between_replay_pt_and_latest_pt_resumes_with_the_memory_of_lates
     files = ReplayFiles(tmp_path)
     committed = files.save(1, replay.state_dict())
     before = _memory(transitions[:4])
-    for t in transitions[4:7]:
-        replay.add(t)
+    _add(transitions[4:7], replay)
     files.save(2, replay.state_dict())  # killed here: latest.pt still names `committed`
     resumed = ReplayFiles(tmp_path)
     episode, memory = _restored(resumed, 1, committed)
     assert episode == 1
     _same(before, memory)
     # The resumed run plays episode 2 again; its save drops the abandoned one's chunk.
-    for t in transitions[7:10]:
-        memory.add(t)
-        before.add(t)
+    _add(transitions[7:10], memory, before)
     token = resumed.save(2, memory.state_dict())
     assert _chunk_ranges(tmp_path) == ["items-000000000-000000003", "items-000000004-000000006"]
     _same(before, _loaded(tmp_path, 2, token)[1])

@@ -163,10 +163,9 @@ def test_a_resumed_run_trains_exactly_as_one_that_never_stopped(tmp_path, one_th
             raise _Killed
         real_save(obj, path, **kwargs)
 
-    monkeypatch.setattr(training, "save_torch", save_or_die)
-    with pytest.raises(_Killed):
+    with monkeypatch.context() as patch, pytest.raises(_Killed):
+        patch.setattr(training, "save_torch", save_or_die)
         trainer.run()
-    monkeypatch.setattr(training, "save_torch", real_save)
     Trainer(config, killed, resume=True).run()
 
     def rows(run: Path, name: str) -> list[dict[str, str]]:
