@@ -359,7 +359,7 @@ def line_plot(
         cv2.line(img, (width - right + 10, ly), (width - right + 35, ly), rgb, 3)
         cv2.putText(img, name, (width - right + 40, ly + 4), FONT, 0.45, (0, 0, 0), 1)
     # The title sits above the y label's line: a long y label would run under it.
-    cv2.putText(img, title, (left, 18), FONT, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, title, (left, top - 22), FONT, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(img, xlabel, (width // 2 - 40, height - 10), FONT, 0.45, (0, 0, 0), 1)
     cv2.putText(img, ylabel, (8, top - 7), FONT, 0.45, (0, 0, 0), 1)
     return img
