@@ -88,6 +88,60 @@ def succeeded(outcome: Outcome, rewards: RewardConfig) -> bool:
     return outcome.placed if outcome.kind == GRASP else outcome.changed
 
 
+UNREACHABLE = "unreachable"
+"""Start of a failure reason: no IK solution for a pose the primitive needs."""
+NO_PATH = "no collision-free path"
+"""Failure reason: the planner found no verified path to the pre-action pose."""
+DESCENT_COLLISION = "collision on the way down"
+"""Start of a failure reason: a contact force spike stopped the descent onto p."""
+NOTHING_GRASPED = "nothing grasped"
+"""Failure reason: the jaws closed and the IR beam saw nothing after the lift."""
+DROPPED = "dropped before the basket"
+"""Failure reason: a held object slipped out on the way to the basket."""
+SIM_FAULT = "sim fault"
+"""Start of a failure reason: the simulator raised; the action failed and the run goes on."""
+
+OUTCOME_LABELS: tuple[str, ...] = (
+    "placed",
+    "dropped",
+    "closed_on_nothing",
+    "stopped_descending",
+    "no_plan",
+    "slide_changed",
+    "slide_unchanged",
+    "lost_object",
+    "sim_fault",
+)
+"""What an action did, one word each (steps.csv's `outcome`, docs/formats.md)."""
+
+
+def outcome_label(outcome: Outcome) -> str:
+    """The OUTCOME_LABELS word of an outcome: what happened, from its flags and reason.
+
+    A simulator fault and an object lost out of the workspace come first (the action
+    failed whatever else it did); then a grasp placed, dropped, closed on nothing,
+    stopped on the way down or had no plan; a slide that had no plan or was stopped on
+    the way down, else changed or did not change the scene.
+    """
+    reason = outcome.reason
+    if SIM_FAULT in reason:
+        return "sim_fault"
+    if outcome.lost:
+        return "lost_object"
+    if outcome.kind == GRASP:
+        if outcome.placed:
+            return "placed"
+        if outcome.grasped:
+            return "dropped"
+    if reason.startswith((UNREACHABLE, NO_PATH)):
+        return "no_plan"
+    if reason.startswith(DESCENT_COLLISION):
+        return "stopped_descending"
+    if outcome.kind == GRASP:
+        return "closed_on_nothing"
+    return "slide_changed" if outcome.changed else "slide_unchanged"
+
+
 def pixel_to_xy(row: float, col: float, ws: WorkspaceConfig) -> tuple[float, float]:
     """Centre of heightmap pixel (row, col) in the workspace frame, metres."""
     x = -ws.half + (col + 0.5) * ws.pixel_size

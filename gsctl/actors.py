@@ -159,6 +159,8 @@ class PlayedStep:
     weights_version: int = -1
     """The learner's update count when the weights that chose the action were published
     (-1: an actor's own initial weights)."""
+    objects_before: int = -1
+    """Objects in the workspace when the action started (-1: not known)."""
 
     @staticmethod
     def of(step: Step, rewards: RewardConfig, weights_version: int = -1) -> PlayedStep:
@@ -179,6 +181,7 @@ class PlayedStep:
             step.decision.explored,
             step.outcome,
             weights_version=weights_version,
+            objects_before=step.objects_before,
         )
 
 

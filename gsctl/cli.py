@@ -59,6 +59,7 @@ from gsctl.config import (
     preset,
     training_config,
     with_feed,
+    with_settings,
 )
 from gsctl.errors import GsctlError
 from gsctl.evaluation import (
@@ -152,6 +153,15 @@ AddressOption = Annotated[
     typer.Option(
         help="Ray cluster for the parallel work: auto or HOST:PORT of its head node "
         "(default: a local Ray instance, started and stopped here)."
+    ),
+]
+SetOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set",
+        metavar="SECTION.FIELD=VALUE",
+        help="Any configuration field, section.field=value (e.g. train.gamma=0.3); "
+        "repeatable, applied after the other options (docs/formats.md#config-json).",
     ),
 ]
 QuietOption = Annotated[
@@ -323,6 +333,7 @@ def train(
     ] = False,
     address: AddressOption = None,
     feed: FeedOption = None,
+    settings: SetOption = None,
 ) -> None:
     """Train G&S (or the supervised baseline) in the simulated work cell."""
     # `kill PID` stops a run as Ctrl-C does: saved up to its last finished episode, and
@@ -364,6 +375,11 @@ def train(
             actor_bootstrap=not no_actor_bootstrap,
             feed=feed,
         )
+        if settings and resume:
+            raise TrainingError(
+                "--set changes a run's configuration; it cannot be combined with --resume"
+            )
+        config = with_settings(config, settings or [])
         folder = run_dir or default_run_dir(config)
         # With actors, Ray is reached before anything is written to the run folder.
         parallel = bool(actors) or (resume and actors is None and stored_actors(folder) > 0)
@@ -690,6 +706,7 @@ def eval_command(
     address: AddressOption = None,
     feed: FeedOption = None,
     quiet: QuietOption = False,
+    settings: SetOption = None,
 ) -> None:
     """Evaluate a policy greedily on clutter densities and scenario files."""
     with user_errors():
@@ -703,7 +720,15 @@ def eval_command(
             densities or ([] if files else ["max"]), files, episodes, seed
         )
         spec = policy_spec(
-            policy.value, checkpoint, preset_name.value, device, rules, learn, gui, feed
+            policy.value,
+            checkpoint,
+            preset_name.value,
+            device,
+            rules,
+            learn,
+            gui,
+            feed,
+            settings or [],
         )
         folder = out or Path("results") / f"eval-{policy.value}-{_stamp()}"
         recorder = EpisodeRecorder(record, heatmaps) if record or heatmaps else None
@@ -730,12 +755,20 @@ def test_clutter(
     address: AddressOption = None,
     feed: FeedOption = None,
     quiet: QuietOption = False,
+    settings: SetOption = None,
 ) -> None:
     """The paper's Table 1: min, medium, max clutter and the complicated scenarios."""
     with user_errors():
         jobs, categories = plan_evaluation(list(CATEGORIES), [], episodes, seed)
         spec = policy_spec(
-            policy.value, checkpoint, preset_name.value, device, rules, learn, feed=feed
+            policy.value,
+            checkpoint,
+            preset_name.value,
+            device,
+            rules,
+            learn,
+            feed=feed,
+            settings=settings or [],
         )
         folder = out or Path("results") / f"test-clutter-{policy.value}-{_stamp()}"
         _evaluate_and_print(
@@ -811,12 +844,20 @@ def test_vpg(
     address: AddressOption = None,
     feed: FeedOption = None,
     quiet: QuietOption = False,
+    settings: SetOption = None,
 ) -> None:
     """VPG's Tables I and II: 30 random blocks and its 11 hard cases, beside VPG and SPOT."""
     with user_errors():
         jobs, categories = plan_evaluation(list(VPG_CATEGORIES), [], episodes, seed)
         spec = policy_spec(
-            policy.value, checkpoint, preset_name.value, device, rules, learn, feed=feed
+            policy.value,
+            checkpoint,
+            preset_name.value,
+            device,
+            rules,
+            learn,
+            feed=feed,
+            settings=settings or [],
         )
         folder = out or Path("results") / f"test-vpg-{policy.value}-{_stamp()}"
         summary = _evaluate(
@@ -881,13 +922,18 @@ def compare(
     address: AddressOption = None,
     feed: FeedOption = None,
     quiet: QuietOption = False,
+    settings: SetOption = None,
 ) -> None:
-    """Train and evaluate variants side by side (G&S, baseline, ResNet, ablations)."""
+    """Train and evaluate variants side by side (G&S, baseline, ResNet, ablations).
+
+    A variant takes settings after its name: resnet@train.gamma=0.3@train.seed=1.
+    """
     signal.signal(signal.SIGTERM, _interrupt)  # `kill PID` saves and stops as Ctrl-C does
     with user_errors():
         config = with_feed(preset(preset_name.value), feed)
         if rules is not None:
             config = config.with_overrides(eval={"rules": rules})
+        config = with_settings(config, settings or [])
         folder = out or Path("results") / f"compare-{_stamp()}"
         if plan:
             learned = plan_compare(

@@ -54,7 +54,7 @@ import contextlib
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -66,7 +66,7 @@ from rich.table import Table
 from gsctl.actors import ray_session
 from gsctl.agents.rules import parse_rules
 from gsctl.bench import ProgressHook, available_cores
-from gsctl.config import CATEGORIES, Config, ConfigError
+from gsctl.config import CATEGORIES, Config, ConfigError, parse_setting, with_settings
 from gsctl.errors import GsctlError
 from gsctl.evaluation import (
     SUMMARY_COLUMNS,
@@ -213,9 +213,32 @@ class Learned:
     """Given by --from (never trained or resumed here)."""
 
 
-def _signature(config: Config) -> tuple[str, str, bool, bool, bool, bool, bool]:
+SETTING_MARK = "@"
+"""Separates a variant's name from its settings: `resnet@train.gamma=0.3@train.seed=1`."""
+
+
+def split_variant(name: str) -> tuple[str, tuple[str, ...]]:
+    """A variant name's registry entry and its `section.field=value` settings, in order."""
+    base, *settings = name.split(SETTING_MARK)
+    return base, tuple(settings)
+
+
+def is_floor(name: str) -> bool:
+    """Whether a variant (with or without settings) is a non-learning floor."""
+    return split_variant(name)[0] in FLOORS
+
+
+def setting_keys(names: Sequence[str]) -> tuple[str, ...]:
+    """Every `section.field` that some of the named variants set, sorted."""
+    return tuple(
+        sorted({text.partition("=")[0] for name in names for text in split_variant(name)[1]})
+    )
+
+
+def _signature(config: Config, keys: Sequence[str] = ()) -> tuple[Any, ...]:
     """What tells the variants apart: method, backbone, slide rewards, depth, pretrained,
-    slide gain, demonstrations."""
+    slide gain, demonstrations, and the value of every `section.field` in `keys` (the
+    fields that the compared variants' settings name)."""
     return (
         config.train.method,
         config.model.backbone,
@@ -224,6 +247,7 @@ def _signature(config: Config) -> tuple[str, str, bool, bool, bool, bool, bool]:
         bool(config.train.pretrained),
         config.train.slide_gain,
         config.train.demo_episodes > 0,
+        *(getattr(getattr(config, key.split(".")[0]), key.split(".")[1]) for key in keys),
     )
 
 
@@ -248,12 +272,21 @@ def check_variants(variants: Sequence[str], pretrained: str) -> list[str]:
         raise CompareError(f"name at least one variant: {' '.join(VARIANTS)}")
     seen: list[str] = []
     for name in variants:
-        if name not in VARIANTS:
-            raise CompareError(f"unknown variant {name!r}; expected some of: {' '.join(VARIANTS)}")
+        base, settings = split_variant(name)
+        if base not in VARIANTS:
+            raise CompareError(
+                f"unknown variant {base!r}; expected some of: {' '.join(VARIANTS)}, each "
+                f"optionally with {SETTING_MARK}section.field=value settings"
+            )
+        for text in settings:
+            try:
+                parse_setting(text)
+            except ConfigError as exc:
+                raise CompareError(f"variant {name!r}: {exc}".replace("--set ", "")) from None
         if name in seen:
             raise CompareError(f"variant {name!r} is given twice")
         seen.append(name)
-    if "no-pretrained" in seen and not pretrained:
+    if any(split_variant(name)[0] == "no-pretrained" for name in seen) and not pretrained:
         raise CompareError(NO_PRETRAINED_NEEDS)
     return seen
 
@@ -290,12 +323,13 @@ def variant_config(
     Raises:
         CompareError: unknown variant, or a preset trunk outside the DenseNet / ResNet pairs.
     """
-    entry = REGISTRY.get(variant)
+    name, settings = split_variant(variant)
+    entry = REGISTRY.get(name)
     if entry is None:
-        raise CompareError(f"unknown variant {variant!r}; expected some of: {' '.join(VARIANTS)}")
+        raise CompareError(f"unknown variant {name!r}; expected some of: {' '.join(VARIANTS)}")
     base = base_config(config, episodes, seed)
     if not entry.trunk:
-        return base
+        return with_settings(base, settings)
     trunks = RESNET_TRUNKS if entry.trunk == "res" else DENSENET_TRUNKS
     trunk = trunks.get(config.model.backbone)
     if trunk is None:
@@ -303,7 +337,7 @@ def variant_config(
     weights = {"dense": pretrained, "res": pretrained_resnet}.get(entry.weights, "")
     train: dict[str, Any] = {"pretrained": weights, **dict(entry.train)}
     model: dict[str, Any] = {"backbone": trunk, **dict(entry.model)}
-    return base.with_overrides(train=train, model=model)
+    return with_settings(base.with_overrides(train=train, model=model), settings)
 
 
 def check_weights(wanted: Mapping[str, Config]) -> None:
@@ -360,6 +394,7 @@ def match_runs(
             for the same variant.
     """
     matched: dict[str, Path] = {}
+    keys = setting_keys(list(wanted))
     for run_dir in from_runs:
         run_dir = Path(run_dir)
         stored = read_run_config(run_dir)
@@ -369,7 +404,7 @@ def match_runs(
             )
         if not (run_dir / "checkpoints" / "latest.pt").is_file():
             raise CompareError(f"--from {run_dir}: no checkpoints/latest.pt (nothing trained yet)")
-        hits = [v for v, c in wanted.items() if _signature(c) == _signature(stored)]
+        hits = [v for v, c in wanted.items() if _signature(c, keys) == _signature(stored, keys)]
         if not hits:
             asked = ", ".join(wanted) or "none"
             raise CompareError(
@@ -736,7 +771,7 @@ def plan_compare(
     wanted = {
         v: variant_config(v, config, episodes, seed, pretrained, pretrained_resnet)
         for v in names
-        if v not in FLOORS
+        if not is_floor(v)
     }
     check_weights(wanted)
     given = match_runs(from_runs, wanted, config.preset)
@@ -772,13 +807,15 @@ def plan_table(learned: Sequence[Learned], config: Config, out: Path) -> Table:
                  "pretrained", "run"):  # fmt: skip
         # The folder may fold; a file name cut short would not say which file.
         table.add_column(name, no_wrap=name != "run", overflow="fold")
-    preset_train, preset_model = config.to_dict()["train"], config.to_dict()["model"]
+    preset_sections = {
+        k: v for k, v in config.to_dict().items() if k in ("train", "model", "sim", "rewards")
+    }
     for item in learned:
         c = item.config
         action = "reuse" if item.reused else ("continue" if _check_existing(item) else "train")
         changes = [
             f"{key}={value}"
-            for section, preset_values in (("train", preset_train), ("model", preset_model))
+            for section, preset_values in preset_sections.items()
             for key, value in c.to_dict()[section].items()
             if key not in ("seed", "episodes", "epsilon_decay_episodes", "pretrained", "backbone")
             and preset_values[key] != value
@@ -875,7 +912,7 @@ def run_compare(
     """
     names = check_variants(variants, pretrained)
     rules = parse_rules(config.eval.rules, "--rules").spec
-    if not evaluate_variants and all(v in FLOORS for v in names):
+    if not evaluate_variants and all(is_floor(v) for v in names):
         raise CompareError("--no-eval compares training curves: name at least one learned variant")
     out = Path(out)
     chosen = list(categories or CATEGORIES)
@@ -901,10 +938,11 @@ def run_compare(
         "pretrained": pretrained,
         "pretrained_resnet": pretrained_resnet,
         "runs": {item.variant: str(item.run_dir) for item in learned},
+        "command": command,
         "reused": [item.variant for item in learned if item.reused],
     }
     if not evaluate_variants:
-        skipped = [v for v in names if v in FLOORS]
+        skipped = [v for v in names if is_floor(v)]
         if skipped:
             log(f"not evaluating, so {', '.join(skipped)} (no training) left out")
         atomic_write_text(out / "compare.json", json.dumps(settings, indent=2) + "\n")
@@ -920,14 +958,20 @@ def run_compare(
     for variant in names:
         item = by_variant.get(variant)
         if item is None:
-            spec = PolicySpec(kind=variant, config=base_config(config, episodes, seed))
+            spec = PolicySpec(
+                kind=split_variant(variant)[0],
+                config=variant_config(variant, config, episodes, seed),
+            )
         else:
             checkpoint = item.run_dir / "checkpoints" / "latest.pt"
-            # The evaluation protocol is the compare's, whatever the run stored.
+            # The evaluation protocol is the compare's, whatever the run stored: its rules
+            # and its work cell (feed, change test, action caps), so that a variant that
+            # trained with other sim settings is still measured on the same episodes.
             protocol = {"rules": rules}
+            cell = asdict(base_config(config, episodes, seed).sim)
             spec = PolicySpec(
                 kind="learned",
-                config=item.config.with_overrides(eval=protocol),
+                config=item.config.with_overrides(eval=protocol, sim=cell),
                 checkpoint=str(checkpoint),
             )
         trained = _episodes_done(item.run_dir) if item is not None else 0

@@ -46,13 +46,22 @@ from gsctl.config import (
     VPG_RANDOM,
     Z95,
     Config,
+    ConfigError,
     preset,
     with_feed,
+    with_settings,
 )
 from gsctl.errors import GsctlError
 from gsctl.model.qnet import QNetwork
 from gsctl.results import read_csv, read_run_json, write_csv, write_run_json
-from gsctl.rollout import EpisodeHook, Step, episode_metrics, episode_seed, run_episode
+from gsctl.rollout import (
+    EpisodeHook,
+    Step,
+    episode_metrics,
+    episode_seed,
+    run_episode,
+    step_fields,
+)
 from gsctl.scenarios import load_scenario, scenario_set_files, vpg_meshes
 from gsctl.sim.env import GraspSlideEnv
 from gsctl.sim.shape_geometry import MESH, ObjectSpec, object_size
@@ -97,6 +106,27 @@ SUMMARY_COLUMNS: tuple[str, ...] = (
     "rules",
 )
 """summary.csv columns: the original contract first, then additions (docs/formats.md)."""
+
+STEP_COLUMNS: tuple[str, ...] = (
+    "category",
+    "scenario",
+    "episode",
+    "seed",
+    "step",
+    "objects_before",
+    "action",
+    "rotation",
+    "row",
+    "col",
+    "q_value",
+    "reward",
+    "grasped",
+    "placed",
+    "changed",
+    "outcome",
+    "reason",
+)
+"""steps.csv columns of an evaluation: one row per action (docs/formats.md)."""
 
 
 class EvaluationError(GsctlError):
@@ -258,6 +288,8 @@ class PolicySpec:
     """Torch device for 'learned'."""
     learn: bool = False
     """Test-time learning for 'learned'."""
+    settings: tuple[str, ...] = ()
+    """The `--set section.field=value` overrides applied to `config` (run.json)."""
 
 
 def policy_spec(
@@ -269,6 +301,7 @@ def policy_spec(
     learn: bool = False,
     gui: bool = False,
     feed: str | None = None,
+    settings: Sequence[str] = (),
 ) -> PolicySpec:
     """The PolicySpec an evaluation command asks for.
 
@@ -284,6 +317,8 @@ def policy_spec(
         gui: open PyBullet's window.
         feed: how the scenes' objects enter ("drop" or "belt"); None keeps the
             checkpoint's (learned) or the preset's.
+        settings: `section.field=value` overrides of that configuration, applied last
+            (a learned policy's `model` section is its checkpoint's and cannot be set).
 
     Raises:
         CheckpointError: the checkpoint is missing or unusable.
@@ -312,7 +347,23 @@ def policy_spec(
     config = with_feed(config.with_overrides(eval=overrides), feed)
     if gui:
         config = config.with_overrides(sim={"gui": True})
-    return PolicySpec(kind=policy, config=config, checkpoint=path, device=device, learn=learn)
+    for text in settings:
+        if policy == "learned" and text.startswith("model."):
+            raise ConfigError(
+                f"--set {text.partition('=')[0]}: a learned policy's network is its "
+                "checkpoint's; set sim, rewards, train or eval fields"
+            )
+    config = with_settings(config, settings)
+    if "eval.rules" in {text.partition("=")[0] for text in settings}:
+        config = config.with_overrides(eval={"rules": parse_rules(config.eval.rules).spec})
+    return PolicySpec(
+        kind=policy,
+        config=config,
+        checkpoint=path,
+        device=device,
+        learn=learn,
+        settings=tuple(settings),
+    )
 
 
 def policy_rules(spec: PolicySpec) -> str:
@@ -397,6 +448,17 @@ def build_policy(spec: PolicySpec) -> tuple[Policy, list[EpisodeHook]]:
     raise EvaluationError(f"--policy: unknown policy {spec.kind!r}; expected one of {POLICIES}")
 
 
+class StepRows(EpisodeHook):
+    """Collects the steps.csv fields of every action of an episode (`step_fields`)."""
+
+    def __init__(self) -> None:
+        self.rows: list[dict[str, Any]] = []
+
+    def on_step(self, env: GraspSlideEnv, policy: Policy, step: Step) -> None:
+        """Keep the step's fields."""
+        self.rows.append(step_fields(step))
+
+
 def evaluate_episode(
     env: GraspSlideEnv,
     policy: Policy,
@@ -405,21 +467,29 @@ def evaluate_episode(
     rules: str,
     hooks: Sequence[EpisodeHook] = (),
 ) -> dict[str, Any]:
-    """Run one greedy episode of `job` and return its episodes.csv row."""
+    """Run one greedy episode of `job` and return its episodes.csv row.
+
+    The row's "steps" key (not an episodes.csv column) holds its steps.csv rows.
+    """
     rng = np.random.default_rng(job.seed)
-    result = run_episode(env, policy, job.seed, reset_options(job), rng, hooks)
+    steps = StepRows()
+    result = run_episode(env, policy, job.seed, reset_options(job), rng, [*hooks, steps])
     objects = result.settled if job.category in SETTLED_SCENES else result.objects
-    return {
+    where = {
         "category": job.category,
         "scenario": Path(job.scenario).stem if job.scenario else "",
         "episode": job.episode,
         "seed": job.seed,
+    }
+    return {
+        **where,
         **episode_metrics(objects, result.outcomes),
         "removed": result.removed,
         "policy": policy_name,
         "end": result.end,
         "rules": rules,
         "wall_s": result.wall_s,
+        "steps": [{**where, **fields} for fields in steps.rows],
     }
 
 
@@ -590,6 +660,7 @@ def run_stamp(
         "checkpoint": spec.checkpoint,
         "rules": policy_rules(spec),
         "feed": spec.config.sim.feed,
+        "settings": list(spec.settings),
         "episodes": len(jobs),
         "first_seed": jobs[0].seed if jobs else None,
         "extra": dict(extra),
@@ -631,6 +702,8 @@ def stored_rows(
         return None
     # The episodes and their seeds are compared with episodes.csv below, the rest here.
     wanted = {key: stamp[key] for key in ("policy", "checkpoint", "rules", "feed")}
+    if info.get("settings", []) != stamp.get("settings", []):
+        return None
     if any(info.get(key) != value for key, value in {**wanted, **stamp["extra"]}.items()):
         return None
     planned = [(j.category, Path(j.scenario).stem if j.scenario else "", j.episode, j.seed)
@@ -662,8 +735,12 @@ def _typed_row(row: Mapping[str, str]) -> dict[str, Any]:
 def write_results(
     out: Path, rows: Sequence[dict[str, Any]], categories: Sequence[str]
 ) -> list[dict[str, Any]]:
-    """Write out/episodes.csv and out/summary.csv (atomically); returns the summary rows."""
+    """Write out/episodes.csv, out/summary.csv and, for rows that carry their steps,
+    out/steps.csv (each atomically); returns the summary rows."""
     summary = summarize(rows, categories)
+    steps = [step for row in rows for step in row.get("steps", ())]
+    if steps:
+        write_csv(Path(out) / "steps.csv", STEP_COLUMNS, steps)
     write_csv(Path(out) / "episodes.csv", EPISODE_COLUMNS, rows)
     write_csv(Path(out) / "summary.csv", SUMMARY_COLUMNS, summary)
     return summary

@@ -169,6 +169,7 @@ def write_run_json(
     first_seed: int | None,
     protocol: Mapping[str, Any],
     extra: Mapping[str, Any] | None = None,
+    settings: Sequence[str] = (),
 ) -> Path:
     """Write `folder/run.json`, what an evaluation was made with (docs/formats.md).
 
@@ -183,6 +184,7 @@ def write_run_json(
         first_seed: the seed of the first episode (None without episodes).
         protocol: the evaluation config section, less its episodes and seed.
         extra: further keys, after those (e.g. `train_episodes` in a compare's folders).
+        settings: the `--set section.field=value` overrides of the evaluated configuration.
 
     Returns:
         The file's path.
@@ -196,6 +198,7 @@ def write_run_json(
         "episodes": episodes,
         "seed_of_first_episode": first_seed,
         "eval": dict(protocol),
+        "settings": list(settings),
         **(extra or {}),
     }
     path = Path(folder) / "run.json"

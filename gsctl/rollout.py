@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from gsctl.actions import GRASP, Outcome
+from gsctl.actions import GRASP, Outcome, outcome_label
 from gsctl.agents.policy import Decision, Observation, Policy
 from gsctl.config import PACKED, Config
 from gsctl.sim.env import GraspSlideEnv
@@ -92,6 +92,28 @@ class Step:
     """The environment's step info."""
     outcome: Outcome
     """What the primitive did."""
+    objects_before: int = -1
+    """Objects in the workspace when the action started (-1: not known)."""
+
+
+def step_fields(step: Step) -> dict[str, Any]:
+    """The steps.csv columns that training and evaluation share, for one step."""
+    action, outcome = step.decision.action, step.outcome
+    return {
+        "step": step.index,
+        "action": action.name,
+        "rotation": action.rotation,
+        "row": action.row,
+        "col": action.col,
+        "q_value": step.decision.q_value,
+        "reward": step.reward,
+        "grasped": outcome.grasped,
+        "placed": outcome.placed,
+        "changed": outcome.changed,
+        "reason": outcome.reason,
+        "outcome": outcome_label(outcome),
+        "objects_before": step.objects_before,
+    }
 
 
 class EpisodeHook:
@@ -175,6 +197,7 @@ def episode_events(
     for hook in hooks:
         hook.on_reset(env, policy, obs, info)
     outcomes: list[Outcome] = []
+    left = settled
     while True:
         decision = policy.act(obs, rng)
         for hook in hooks:
@@ -194,7 +217,9 @@ def episode_events(
             bool(truncated),
             info,
             outcome,
+            objects_before=left,
         )
+        left = int(info.get("objects_left", left))
         for hook in hooks:
             hook.on_step(env, policy, step)
         yield step

@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from gsctl.actions import Outcome
+from gsctl.actions import Outcome, outcome_label
 from gsctl.actors import (
     ActorEvent,
     ActorPool,
@@ -107,6 +107,8 @@ STEP_COLUMNS: tuple[str, ...] = (
     "reason",
     "actor",
     "weights_version",
+    "outcome",
+    "objects_before",
 )
 """steps.csv columns: the original contract first, then additions (docs/formats.md)."""
 
@@ -452,6 +454,8 @@ class Trainer(EpisodeHook):
             "reason": outcome.reason,
             "actor": actor,
             "weights_version": step.weights_version,
+            "outcome": outcome_label(outcome),
+            "objects_before": step.objects_before,
         }
         return loss, row
 

@@ -42,6 +42,41 @@ def test_unknown_backbone_is_one_clear_line(tmp_path):
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.parametrize(
+    "args, needles",
+    [
+        (["train", "--preset", "smoke", "--set", "train.gama=0.3"], ["train.gama", "no field"]),
+        (["train", "--preset", "smoke", "--set", "train.gamma=2"], ["train.gamma", "0 to 1"]),
+        (
+            ["eval", "--policy", "random", "--preset", "smoke", "--set", "sim.feed=air"],
+            ["sim.feed", "drop, belt"],
+        ),  # fmt: skip
+        (["test-clutter", "--policy", "heuristic", "--set", "eval.rules=guard=x"], ["guard"]),
+        (["compare", "gs@train.gamma=-1", "--preset", "smoke"], ["train.gamma", "0 to 1"]),
+        (["compare", "gs", "--preset", "smoke", "--set", "model.widht=3"], ["model.widht"]),
+    ],
+)
+def test_a_bad_setting_is_one_line_and_writes_nothing(tmp_path, args, needles):
+    out = tmp_path / "out"
+    option = "--run-dir" if args[0] == "train" else "--out"
+    result = runner.invoke(app, [*args, option, str(out)])
+    _one_line_error(result, *needles)
+    assert not out.exists()
+
+
+def test_a_learned_policys_network_cannot_be_set(tmp_path, write_checkpoint):
+    from gsctl.config import smoke
+
+    checkpoint = write_checkpoint(tmp_path / "c.pt", smoke())
+    out = tmp_path / "out"
+    result = runner.invoke(
+        app,
+        ["eval", "--checkpoint", str(checkpoint), "--set", "model.width=8", "--out", str(out)],
+    )
+    _one_line_error(result, "model.width", "checkpoint")
+    assert not out.exists()
+
+
 def test_missing_pretrained_file_is_one_clear_line(tmp_path):
     missing = tmp_path / "nothing.pth"
     result = runner.invoke(

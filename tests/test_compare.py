@@ -108,6 +108,38 @@ def test_bad_variant_lists_are_refused(tmp_path: Path) -> None:
     assert not (tmp_path / "out").exists()
 
 
+def test_a_variant_takes_settings_after_its_name(tmp_path: Path) -> None:
+    base = smoke()
+    plain = variant_config("resnet", base, 4, 0)
+    tuned = variant_config("resnet@train.gamma=0.3@sim.change_area_m2=0.0012", base, 4, 0)
+    assert tuned.train.gamma == 0.3 and tuned.sim.change_area_m2 == 0.0012
+    assert tuned.model == plain.model and tuned.train.seed == plain.train.seed
+    assert variant_config("resnet@train.seed=1", base, 4, 0).train.seed == 1  # after the seed
+    assert variant_config("heuristic@sim.no_change_limit=3", base, 4, 0).sim.no_change_limit == 3
+
+    def compare(variants: list[str]) -> None:
+        run_compare(variants, base, 1, 1, 0, tmp_path / "out", [], "", 1, print)
+
+    with pytest.raises(CompareError, match=r"variant 'gs@train.gama=1': train.gama: train has no"):
+        compare(["gs@train.gama=1"])
+    with pytest.raises(CompareError, match="expected a number"):
+        compare(["gs@train.gamma=x"])
+    with pytest.raises(CompareError, match="unknown variant 'dqn'"):
+        compare(["dqn@train.gamma=0.3"])
+    assert not (tmp_path / "out").exists()
+
+
+def test_from_runs_match_the_variant_with_their_settings(tmp_path: Path) -> None:
+    base = smoke()
+    names = ("gs", "gs@train.gamma=0.3", "gs@train.gamma=0.3@train.null_target=reward")
+    wanted = {v: variant_config(v, base, 4, 0) for v in names}
+    runs = {v: fake_run(tmp_path, f"run{i}", wanted[v]) for i, v in enumerate(reversed(names))}
+    assert match_runs(list(runs.values()), wanted, "smoke") == runs
+    other = fake_run(tmp_path, "other", variant_config("gs@train.gamma=0.2", base, 4, 0))
+    with pytest.raises(CompareError, match="matches no requested learned variant"):
+        match_runs([other], wanted, "smoke")
+
+
 def fake_run(root: Path, name: str, config, checkpoint: bool = True) -> Path:  # noqa: ANN001
     run = root / name
     (run / "checkpoints").mkdir(parents=True)

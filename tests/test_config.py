@@ -2,6 +2,7 @@
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -121,3 +122,90 @@ def test_changed_area_is_in_square_metres_at_any_resolution():
         after[:n, :n] = 0.05
         expected = (n * ws.pixel_size) ** 2
         assert math.isclose(changed_area_m2(before, after, ws, 0.01), expected, rel_tol=1e-6)
+
+
+# --- section.field=value settings ------------------------------------------------------------
+
+
+def test_a_setting_is_typed_by_its_field():
+    from gsctl.config import parse_setting
+
+    assert parse_setting("train.gamma=0.3") == ("train", "gamma", 0.3)
+    assert parse_setting("train.episodes=50") == ("train", "episodes", 50)
+    assert parse_setting("train.double_q=true") == ("train", "double_q", True)
+    assert parse_setting("sim.feed=belt") == ("sim", "feed", "belt")
+    assert parse_setting("train.null_target=reward") == ("train", "null_target", "reward")
+    assert parse_setting("sim.perspective_eye=0.5,0,0.6") == (
+        "sim",
+        "perspective_eye",
+        (0.5, 0.0, 0.6),
+    )
+
+
+@pytest.mark.parametrize(
+    "text, needles",
+    [
+        ("train.gamma", ["section.field=value"]),
+        ("gamma=0.3", ["section.field=value"]),
+        ("learner.gamma=0.3", ["learner", "expected one of"]),
+        ("train.gama=0.3", ["train.gama", "no field 'gama'"]),
+        ("train.gamma=high", ["train.gamma", "expected a number"]),
+        ("train.gamma=1.5", ["train.gamma", "0 to 1"]),
+        ("train.gamma=nan", ["train.gamma", "finite"]),
+        ("train.episodes=2.5", ["train.episodes", "integer"]),
+        ("train.double_q=maybe", ["train.double_q", "true or false"]),
+        ("train.null_target=zero", ["train.null_target", "bootstrap, reward"]),
+        ("sim.feed=air", ["sim.feed", "drop, belt"]),
+        ("sim.perspective_eye=1,2", ["sim.perspective_eye", "3 comma-separated"]),
+    ],
+)
+def test_a_bad_setting_names_its_key_and_what_it_expects(text, needles):
+    from gsctl.config import parse_setting
+
+    with pytest.raises(ConfigError) as info:
+        parse_setting(text)
+    message = str(info.value)
+    assert message.startswith("--set") and "\n" not in message
+    for needle in needles:
+        assert needle in message, message
+
+
+def test_settings_apply_in_order_and_keep_the_rest():
+    from gsctl.config import with_settings
+
+    base = lite()
+    changed = with_settings(
+        base, ["train.gamma=0.3", "sim.change_area_m2=0.0012", "train.gamma=0.2"]
+    )
+    assert changed.train.gamma == 0.2 and changed.sim.change_area_m2 == 0.0012
+    assert replace(changed, train=base.train, sim=base.sim) == base
+    assert with_settings(base, []) is base
+    again = Config.from_dict(json.loads(changed.to_json()))
+    assert again == changed  # recorded in config.json like any field
+
+
+def test_outcome_labels_name_what_each_action_did():
+    from gsctl.actions import OUTCOME_LABELS, outcome_label
+
+    cases = [
+        (Outcome(GRASP, grasped=True, placed=True, changed=True), "placed"),
+        (Outcome(GRASP, grasped=True, dropped=True, reason="dropped before the basket"), "dropped"),
+        (Outcome(GRASP, reason="nothing grasped"), "closed_on_nothing"),
+        (
+            Outcome(GRASP, reason="collision on the way down: finger force 41 N"),
+            "stopped_descending",
+        ),
+        (Outcome(GRASP, reason="no collision-free path"), "no_plan"),
+        (Outcome(LEFT_SLIDE, reason="unreachable: no IK solution for the tool pose"), "no_plan"),
+        (Outcome(RIGHT_SLIDE, changed=True), "slide_changed"),
+        (Outcome(RIGHT_SLIDE, changed=True, reason="slide stopped early: force"), "slide_changed"),
+        (Outcome(LEFT_SLIDE), "slide_unchanged"),
+        (
+            Outcome(RIGHT_SLIDE, changed=True, lost=1, reason="1 object left the workspace"),
+            "lost_object",
+        ),  # fmt: skip
+        (Outcome(GRASP, placed=True, reason="sim fault: RuntimeError: boom"), "sim_fault"),
+    ]
+    for outcome, label in cases:
+        assert outcome_label(outcome) == label, outcome
+    assert {label for _, label in cases} == set(OUTCOME_LABELS)

@@ -421,3 +421,41 @@ def test_slide_margin_biases_the_greedy_choice_toward_grasping():
     # With every grasp ruled out (-inf), the best slide is taken whatever the margin.
     q[GRASP] = -np.inf
     assert greedy_with_margin(q, 10.0)[0] == Action(LEFT_SLIDE, 2, 4, 4)
+
+
+# --- the target of a null action ---------------------------------------------------------------
+
+
+def _still(seed: int, action: Action, reward: float, moved_m: float) -> Transition:
+    """A transition whose s' is s with a 4 x 4 patch (of the 12 x 12 grid) raised `moved_m`."""
+    s = observation(seed)
+    after = s["height"].copy()
+    after[:4, :4] += moved_m
+    return Transition(s["color"], s["height"], action, reward, s["color"], after, done=False)
+
+
+@pytest.mark.parametrize("null_target", ["bootstrap", "reward"])
+def test_a_null_action_is_trained_toward_its_reward_only_with_the_vpg_target(null_target):
+    # smoke: 32 px over 0.448 m, 14 mm pixels; a 4 x 4 patch is 31 cm^2, above the 3 cm^2 test.
+    learner = GSLearner(FixedQNet(hand_maps()), config(gamma=0.5, null_target=null_target), CPU)
+    future = 0.5 * 0.9  # gamma x the max of hand_maps
+    unchanged = _still(0, Action(LEFT_SLIDE, 1, 2, 3), 0.0, 0.0)
+    below_threshold = _still(1, Action(GRASP, 1, 2, 3), 0.0, 0.005)  # 5 mm < change_height_m
+    changed = _still(2, Action(GRASP, 1, 2, 3), 0.0, 0.03)  # a failed grasp that moved things
+    grasped = _still(3, Action(GRASP, 1, 2, 3), 0.8, 0.0)  # held, dropped back in place
+    targets = learner._targets([unchanged, below_threshold, changed, grasped])
+    null = 0.0 if null_target == "reward" else future
+    assert targets == pytest.approx([null, null, future, 0.8 + future])
+
+
+def test_the_null_test_is_the_primitives_change_test():
+    from gsctl.agents.dqn import null_action
+
+    base = config()
+    t = _still(0, Action(RIGHT_SLIDE, 0, 1, 1), 0.0, 0.03)
+    pixel_area = base.workspace.pixel_size**2
+    assert not null_action(t, base)  # 16 pixels changed
+    strict = replace(base, sim=replace(base.sim, change_area_m2=17 * pixel_area))
+    assert null_action(t, strict)  # VPG's larger area: the same push counts as no change
+    high = replace(base, sim=replace(base.sim, change_height_m=0.05))
+    assert null_action(t, high)

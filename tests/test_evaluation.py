@@ -8,13 +8,14 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from gsctl.actions import GRASP, RIGHT_SLIDE, Action
+from gsctl.actions import GRASP, OUTCOME_LABELS, RIGHT_SLIDE, Action
 from gsctl.agents.policy import Decision
 from gsctl.agents.rules import parse_rules
 from gsctl.cli import app
 from gsctl.config import lite, smoke
 from gsctl.evaluation import (
     EPISODE_COLUMNS,
+    STEP_COLUMNS,
     SUMMARY_COLUMNS,
     PolicySpec,
     build_policy,
@@ -78,13 +79,26 @@ def test_policies_write_both_csv_files_with_values_in_range(tmp_path, policy):
     assert 0.0 <= float(row["success_rate"]) <= 1.0
     assert int(row["grasps"]) + int(row["slides"]) == int(row["actions"])
     assert summary["category"] == "scenario" and summary["episodes"] == "1"
+    steps = read_csv(out / "steps.csv")
+    assert list(steps[0]) == list(STEP_COLUMNS)
+    assert [int(r["step"]) for r in steps] == list(range(int(row["actions"])))
+    assert sum(r["outcome"] == "placed" for r in steps) == int(row["placed"])
+    assert sum(r["action"] == "grasp" for r in steps) == int(row["grasps"])
+    assert {r["outcome"] for r in steps} <= set(OUTCOME_LABELS)
+    assert int(steps[0]["objects_before"]) == 3
+    for before, after in zip(steps, steps[1:], strict=False):
+        placed = before["outcome"] == "placed"
+        assert int(after["objects_before"]) <= int(before["objects_before"]) - placed
 
 
 def _without_wall(rows):
     def same(value):  # NaN (an undefined metric) compares equal to itself here
         return None if isinstance(value, float) and math.isnan(value) else value
 
-    return [{k: same(v) for k, v in r.items() if k != "wall_s"} for r in rows]
+    def plain(row):
+        return {k: same(v) for k, v in row.items() if k not in ("wall_s", "steps")}
+
+    return [{**plain(r), "steps": [plain(step) for step in r["steps"]]} for r in rows]
 
 
 @pytest.mark.slow

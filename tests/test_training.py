@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from gsctl.actions import OUTCOME_LABELS
 from gsctl.checkpoints import load_checkpoint, load_learned
 from gsctl.cli import app
 from gsctl.config import smoke
@@ -52,16 +53,21 @@ def test_log_columns_keep_the_contract():
 def test_smoke_train_writes_every_file(tmp_path):
     run = tmp_path / "run"
     result = runner.invoke(
-        app, ["train", "--preset", "smoke", "--episodes", "2", "--run-dir", str(run), "--quiet"]
-    )
+        app,
+        ["train", "--preset", "smoke", "--episodes", "2", "--run-dir", str(run), "--quiet",
+         "--set", "train.gamma=0.3", "--set", "train.null_target=reward"],
+    )  # fmt: skip
     assert result.exit_code == 0, result.output
     config = json.loads((run / "config.json").read_text())
     assert config["preset"] == "smoke" and config["train"]["episodes"] == 2
+    assert (config["train"]["gamma"], config["train"]["null_target"]) == (0.3, "reward")
     steps = read_csv(run / "steps.csv")
     episodes = read_csv(run / "episodes.csv")
     assert [r["episode"] for r in episodes] == ["0", "1"]
     assert steps and set(CONTRACT_STEP_COLUMNS) <= set(steps[0])
     assert sum(int(r["actions"]) for r in episodes) == len(steps)
+    assert {r["outcome"] for r in steps} <= set(OUTCOME_LABELS)
+    assert all(int(r["objects_before"]) >= 1 for r in steps)
     for name in ("latest.pt", "episode_00001.pt", "episode_00002.pt"):
         assert (run / "checkpoints" / name).is_file(), name
     ckpt = load_checkpoint(run / "checkpoints" / "latest.pt")
@@ -78,7 +84,13 @@ def test_smoke_train_writes_every_file(tmp_path):
     assert card["config"] == config
     config, qnet = load_learned(str(shipped))
     assert config == smoke().with_overrides(
-        train={"episodes": 2, "epsilon_decay_episodes": 2, "device": "auto"}
+        train={
+            "episodes": 2,
+            "epsilon_decay_episodes": 2,
+            "device": "auto",
+            "gamma": 0.3,
+            "null_target": "reward",
+        }
     )
     assert "learner" not in load_checkpoint(shipped)  # no optimizer or replay in a shipped file
 

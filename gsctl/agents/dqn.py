@@ -6,7 +6,10 @@ One learning step (`GSLearner.update`), the textbook DQN update made pixel-wise:
     2. the batch is the new transition followed by the k replayed ones;
     3. targets from the current network (or, with double_q, the target network
        evaluating the online network's argmax):
-       y = r + gamma * max over all 3 x R maps of Q(s'), and y = r when s' is terminal;
+       y = r + gamma * max over all 3 x R maps of Q(s'), and y = r when s' is terminal
+       (and, with `train.null_target = "reward"`, when the action was a null action:
+       it grasped nothing and changed nothing, as VPG drops the future of an action
+       that changed nothing);
     4. Q(s, a) is the executed FCN's value at the executed rotation and pixel
        (`qnet.q_at`); the loss is the Huber loss at that pixel only, so no
        gradient reaches the other pixels or the other two FCNs;
@@ -59,7 +62,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from gsctl.actions import GRASP
+from gsctl.actions import GRASP, changed_area_m2
 from gsctl.agents.policy import Decision, Observation, epsilon_greedy
 from gsctl.agents.replay import PrioritizedReplay, Transition, beta_at
 from gsctl.config import Config, RewardConfig
@@ -81,6 +84,16 @@ def slide_gain_reward(before: float, after: float, rewards: RewardConfig) -> flo
         rewards: the reward scheme (its `slide_changed` is the cap).
     """
     return float(min(max(after - before, 0.0), rewards.slide_changed))
+
+
+def null_action(t: Transition, config: Config) -> bool:
+    """Whether `t` grasped nothing and changed nothing: its reward is `rewards.failed` and
+    its heightmaps s and s' differ on less than `sim.change_area_m2` by more than
+    `sim.change_height_m` (the primitives' own change test, on the stored heightmaps)."""
+    if t.reward > config.rewards.failed:
+        return False
+    area = changed_area_m2(t.height, t.next_height, config.workspace, config.sim.change_height_m)
+    return area < config.sim.change_area_m2
 
 
 def changing_slide(t: Transition, rewards: RewardConfig) -> bool:
@@ -383,9 +396,10 @@ class GSLearner(PixelwiseLearner):
         gamma = self.config.train.gamma
         if self.target_net is not None:
             future = None  # the target network's value at the argmax: only this process has it
+        null_is_terminal = self.config.train.null_target == "reward"
         targets = []
         for i, t in enumerate(batch):
-            if t.done:
+            if t.done or (null_is_terminal and null_action(t, self.config)):
                 targets.append(self.reward_of(t))
             elif i == 0 and future is not None:
                 targets.append(self.reward_of(t) + gamma * future)

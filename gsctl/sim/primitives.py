@@ -43,7 +43,19 @@ import math
 
 import numpy as np
 
-from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Outcome, changed_area_m2
+from gsctl.actions import (
+    DESCENT_COLLISION,
+    DROPPED,
+    GRASP,
+    LEFT_SLIDE,
+    NO_PATH,
+    NOTHING_GRASPED,
+    RIGHT_SLIDE,
+    SIM_FAULT,
+    UNREACHABLE,
+    Outcome,
+    changed_area_m2,
+)
 from gsctl.sim.cell import Cell
 from gsctl.sim.gripper import FINGER_THICKNESS, FINGER_WIDTH, MAX_OPENING
 from gsctl.sim.kinematics import JOINT_SPEEDS, PRACTICAL_LIMITS
@@ -96,7 +108,7 @@ class _Motion:
             q = self.robot.ik_tool(np.asarray(position, dtype=float), yaw + offset, q_ref=q_ref)
             if q is not None:
                 return q, yaw + offset
-        raise _Abort("unreachable: no IK solution for the tool pose")
+        raise _Abort(f"{UNREACHABLE}: no IK solution for the tool pose")
 
     def checker(self, exclude: tuple[int, ...] = ()) -> CollisionChecker:
         """Collision checker of the arm against the cell's obstacles (minus `exclude`)."""
@@ -146,7 +158,7 @@ class _Motion:
                     return path
         finally:
             checker.set_joints(start)
-        raise _Abort("no collision-free path")
+        raise _Abort(NO_PATH)
 
     def follow(self, path: list[np.ndarray], simulate: bool = False) -> None:
         """Execute a planned path: teleport to its end, or track it with physics."""
@@ -199,7 +211,7 @@ class _Motion:
             self.robot.reset_q(q_start)
         ok, why = self.linear(target, yaw, force_limit=force_limit)
         if not ok:
-            raise _Abort(f"collision on the way down: {why}")
+            raise _Abort(f"{DESCENT_COLLISION}: {why}")
 
     def close_on_object(self) -> float:
         """Close the fingers with physics until they stall; returns the opening, metres.
@@ -236,7 +248,7 @@ class _Motion:
                 if duration < best_time:
                     best, best_time = q, duration
         if best is None:
-            raise _Abort("unreachable: no IK solution over the basket")
+            raise _Abort(f"{UNREACHABLE}: no IK solution over the basket")
         return best
 
     def set_opening(self, opening: float) -> None:
@@ -311,7 +323,7 @@ def _changed(cell: Cell, before: np.ndarray) -> bool:
 
 
 def _fault(error: Exception) -> str:
-    return f"sim fault: {type(error).__name__}: {error}"
+    return f"{SIM_FAULT}: {type(error).__name__}: {error}"
 
 
 def grasp(cell: Cell, p_world: np.ndarray, yaw: float) -> Outcome:
@@ -363,7 +375,7 @@ def _grasp(cell: Cell, motion: _Motion, p_world: np.ndarray, yaw: float, result:
     robot.move_joints(q_above, motion.step, motion.max_steps)
     result["grasped"] = bool(robot.gripper.beam_broken())
     if not result["grasped"]:
-        raise _Abort("nothing grasped")
+        raise _Abort(NOTHING_GRASPED)
     held = robot.gripper.held_body()
     exclude = (held,) if held is not None else ()
     q_release = motion.release_q()
@@ -372,7 +384,7 @@ def _grasp(cell: Cell, motion: _Motion, p_world: np.ndarray, yaw: float, result:
     cell.settle()
     result["placed"] = any(cell.in_basket(body) for body in cell.objects())
     if not result["placed"]:
-        raise _Abort("dropped before the basket")
+        raise _Abort(DROPPED)
 
 
 def slide(cell: Cell, p_world: np.ndarray, yaw: float, side: str | int) -> Outcome:
