@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 import ray
 import torch
+from ray._private import ray_constants
 from ray.exceptions import RayActorError
 
 from gsctl.actions import Action, Outcome, succeeded
@@ -104,9 +105,13 @@ def _probe(address: str) -> None:
 
 @contextmanager
 def ray_session(address: str | None, cpus: int) -> Iterator[None]:
-    """Ray for the duration of a command: a local instance with `cpus` CPUs on the
-    loopback address (stopped on exit), or the running cluster at `address` ("auto", or
-    HOST:PORT of its head node). Inside a session already open, nothing changes.
+    """Ray for the duration of a command: a local instance with `cpus` CPUs (stopped on
+    exit), or the running cluster at `address` ("auto", or HOST:PORT of its head node).
+    Inside a session already open, nothing changes.
+
+    A local instance is for this machine alone: its processes listen on the loopback
+    address only, and it starts no dashboard web server (whoever reaches Ray's ports can
+    run code in its workers, unless its token authentication is on).
 
     Raises:
         ClusterError: the cluster at `address` cannot be reached.
@@ -121,13 +126,23 @@ def ray_session(address: str | None, cpus: int) -> Iterator[None]:
     on_term = signal.getsignal(signal.SIGTERM)
     try:
         if address is None:
-            ray.init(
-                num_cpus=cpus,
-                include_dashboard=False,
-                logging_level=logging.ERROR,
-                log_to_driver=False,
-                _node_ip_address="127.0.0.1",
-            )
+            # Ray on Linux swaps a loopback node address for the machine's reachable one,
+            # and its servers then listen on every interface. With its cluster switch off
+            # (what RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 sets, read at import) the node keeps
+            # 127.0.0.1 and they listen there alone; it matters only while the node starts.
+            clusters = getattr(ray_constants, "ENABLE_RAY_CLUSTER", True)
+            ray_constants.ENABLE_RAY_CLUSTER = False
+            try:
+                ray.init(
+                    num_cpus=cpus,
+                    include_dashboard=False,
+                    dashboard_host="127.0.0.1",
+                    logging_level=logging.ERROR,
+                    log_to_driver=False,
+                    _node_ip_address="127.0.0.1",
+                )
+            finally:
+                ray_constants.ENABLE_RAY_CLUSTER = clusters
         else:
             ray.init(address=address, logging_level=logging.ERROR, log_to_driver=False)
     except (ConnectionError, RuntimeError, ValueError) as exc:

@@ -38,6 +38,7 @@ from rich.progress import (
 )
 from rich.table import Table
 from rich.text import Text
+from typer.core import TyperGroup
 
 from gsctl import __version__
 from gsctl.actors import ray_session, usable_cpus
@@ -90,7 +91,39 @@ from gsctl.training import (
 from gsctl.visualize import CURVE_AXES, check_video_path, write_training_curve
 from gsctl.vpg import TABLE_HEADERS, import_cases, vpg_table
 
+_USAGE_ERROR: type[Exception] = typer.BadParameter.__bases__[0]
+"""click's UsageError, of the click that typer runs on (recent typers carry their own copy),
+taken from typer.BadParameter, its subclass."""
+
+
+class _OneLineUsageErrors(TyperGroup):
+    """The command group whose usage errors (an unknown command or option, a value out of
+    its choices or range) end as every other bad input does: one line, exit code 1."""
+
+    def make_context(self, *args: Any, **kwargs: Any) -> Any:
+        with _usage_errors():
+            return super().make_context(*args, **kwargs)
+
+    def invoke(self, ctx: Any) -> Any:
+        with _usage_errors():
+            return super().invoke(ctx)
+
+
+@contextmanager
+def _usage_errors() -> Iterator[None]:
+    try:
+        yield
+    except _USAGE_ERROR as exc:
+        if not exc.format_message():  # a group called bare: its help is already printed
+            raise typer.Exit(exc.exit_code) from None
+        where = exc.ctx.command_path if exc.ctx is not None else "gsctl"
+        message = escape(f"{where}: {exc.format_message()} (see {where} --help)")
+        err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+        raise typer.Exit(1) from None
+
+
 app = typer.Typer(
+    cls=_OneLineUsageErrors,
     name="gsctl",
     help="Grasp & Slide: learn to grasp and slide objects out of clutter (UR5, PyBullet).",
     no_args_is_help=True,

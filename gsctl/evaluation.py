@@ -16,6 +16,8 @@ separated from them.
 from __future__ import annotations
 
 import copy
+import hashlib
+import json
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -53,7 +55,14 @@ from gsctl.config import (
 )
 from gsctl.errors import GsctlError
 from gsctl.model.qnet import QNetwork
-from gsctl.results import read_csv, read_run_json, write_csv, write_run_json
+from gsctl.results import (
+    CsvLog,
+    atomic_write_text,
+    read_csv,
+    read_run_json,
+    write_csv,
+    write_run_json,
+)
 from gsctl.rollout import (
     EpisodeHook,
     Step,
@@ -131,6 +140,18 @@ STEP_COLUMNS: tuple[str, ...] = (
 
 class EvaluationError(GsctlError):
     """Bad evaluation input (unknown density or policy, missing files); the message names it."""
+
+
+WORKER_RETRIES = 3
+"""Times an episode is started on a fresh worker after its worker process died."""
+
+UNFINISHED = "unfinished.json"
+"""In an evaluation folder: what the evaluation in progress plays (`run_stamp`, the jobs,
+the checkpoint's digest); removed once its files are written."""
+UNFINISHED_EPISODES = "episodes.unfinished.csv"
+"""In an evaluation folder: the rows of the episodes finished so far, in finishing order."""
+UNFINISHED_STEPS = "steps.unfinished.csv"
+"""In an evaluation folder: the steps.csv rows of those episodes."""
 
 
 @dataclass(frozen=True)
@@ -554,6 +575,7 @@ def evaluate(
         return _run_jobs(spec, jobs, hook, progress)
     workers = min(workers, len(jobs))
     rows: list[dict[str, Any] | None] = [None] * len(jobs)
+    lost = [0] * len(jobs)
     with ray_session(address, workers):
         actor = ray.remote(num_cpus=1)(EpisodeWorker)
         idle = [actor.remote(spec) for _ in range(workers)]
@@ -565,7 +587,20 @@ def evaluate(
                 running[worker.play.remote(jobs[index])] = (worker, index)
             (ref,), _ = ray.wait(list(running), num_returns=1)
             worker, index = running.pop(ref)
-            rows[index] = ray.get(ref)
+            try:
+                rows[index] = ray.get(ref)
+            except ray.exceptions.RayActorError:
+                # The worker process died (killed, out of memory): a new one plays the
+                # episode again from its seed, so its row is the one it would have been.
+                lost[index] += 1
+                if lost[index] >= WORKER_RETRIES:
+                    raise EvaluationError(
+                        f"episode {jobs[index].episode} of {jobs[index].category}: its worker "
+                        f"died {lost[index]} times; stopped"
+                    ) from None
+                idle.append(actor.remote(spec))
+                waiting.insert(0, index)
+                continue
             idle.append(worker)
             if progress is not None:
                 progress(rows[index])
@@ -612,6 +647,85 @@ class ProgressLines:
         )
 
 
+def _job_key(category: str, scenario: str, episode: Any, seed: Any) -> tuple[str, str, int, int]:
+    return category, scenario, int(episode), int(seed)
+
+
+def _key_of_job(job: EpisodeJob) -> tuple[str, str, int, int]:
+    return _job_key(job.category, Path(job.scenario).stem if job.scenario else "", job.episode,
+                    job.seed)  # fmt: skip
+
+
+def _key_of_row(row: Mapping[str, Any]) -> tuple[str, str, int, int]:
+    return _job_key(row["category"], row["scenario"], row["episode"], row["seed"])
+
+
+def _digest(path: str) -> str:
+    if not path:
+        return ""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _unfinished_stamp(
+    spec: PolicySpec, jobs: Sequence[EpisodeJob], stamp: Mapping[str, Any]
+) -> dict[str, Any]:
+    """What an evaluation in progress is: its run.json keys, protocol, every episode and
+    seed, and the checkpoint file's SHA-256 (a file trained further under the same name is
+    another policy)."""
+    return {
+        **stamp,
+        "protocol": {k: v for k, v in asdict(spec.config.eval).items() if k not in ("episodes",)},
+        "checkpoint_sha256": _digest(spec.checkpoint),
+        "jobs": [list(_key_of_job(job)) for job in jobs],
+    }
+
+
+def unfinished_rows(
+    out: Path, spec: PolicySpec, jobs: Sequence[EpisodeJob], stamp: Mapping[str, Any]
+) -> dict[tuple[str, str, int, int], dict[str, Any]]:
+    """The finished episodes of an interrupted evaluation in `out` that this one continues.
+
+    Returns:
+        Episode key (category, scenario, episode, seed) -> its row, typed as `evaluate`
+        makes it, with its "steps"; empty when `out` holds no unfinished evaluation.
+
+    Raises:
+        EvaluationError: `out` holds an unfinished evaluation made with other settings
+            (the message names the keys that differ).
+    """
+    path = Path(out) / UNFINISHED
+    if not path.is_file():
+        return {}
+    wanted = json.loads(json.dumps(_unfinished_stamp(spec, jobs, stamp)))
+    try:
+        found = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        found = {}
+    if found != wanted:
+        keys = sorted(k for k in {*wanted, *found} if found.get(k) != wanted.get(k))
+        raise EvaluationError(
+            f"--out {out}: holds an unfinished evaluation made with other settings "
+            f"({', '.join(keys) or path.name}); continue it with its own command, or choose "
+            "another --out"
+        )
+    rows: dict[tuple[str, str, int, int], dict[str, Any]] = {}
+    episodes_path = Path(out) / UNFINISHED_EPISODES
+    if episodes_path.is_file():
+        for raw in read_csv(episodes_path):
+            try:
+                row = _typed_row(raw)
+            except (KeyError, ValueError):
+                continue  # a row cut short by the kill
+            rows[_key_of_row(row)] = {**row, "steps": []}
+    steps_path = Path(out) / UNFINISHED_STEPS
+    if steps_path.is_file():
+        for step in read_csv(steps_path):
+            key = _job_key(step["category"], step["scenario"], step["episode"], step["seed"])
+            if key in rows:
+                rows[key]["steps"].append(step)
+    return rows
+
+
 def run_evaluation(
     spec: PolicySpec,
     jobs: Sequence[EpisodeJob],
@@ -624,7 +738,14 @@ def run_evaluation(
     address: str | None = None,
     extra: Mapping[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
-    """Evaluate, then write episodes.csv, summary.csv and run.json into `out`.
+    """Evaluate, then write episodes.csv, summary.csv, steps.csv and run.json into `out`.
+
+    While it runs, `out` holds UNFINISHED (what it plays) and the rows of every finished
+    episode (UNFINISHED_EPISODES, UNFINISHED_STEPS, one flushed row at a time). Started
+    again on that folder with the same policy, episodes and settings, it plays only the
+    episodes not finished yet, so the files it ends with hold the same rows as an
+    evaluation never interrupted (but for `wall_s`); with other settings it stops with
+    an EvaluationError before playing anything.
 
     Args:
         spec: the policy.
@@ -640,14 +761,47 @@ def run_evaluation(
 
     Returns:
         The summary rows.
+
+    Raises:
+        EvaluationError: `out` holds an unfinished evaluation of other settings.
     """
+    out = Path(out)
     stamp = run_stamp(spec, jobs, extra or {})
+    done = unfinished_rows(out, spec, jobs, stamp)
     # A run.json left from an earlier evaluation must not vouch for the new rows.
-    (Path(out) / "run.json").unlink(missing_ok=True)
-    rows = evaluate(spec, jobs, workers, hook, progress, address)
+    (out / "run.json").unlink(missing_ok=True)
+    if not done:
+        for name in (UNFINISHED_EPISODES, UNFINISHED_STEPS):
+            (out / name).unlink(missing_ok=True)
+        atomic_write_text(
+            out / UNFINISHED, json.dumps(_unfinished_stamp(spec, jobs, stamp), indent=2) + "\n"
+        )
+    todo = [job for job in jobs if _key_of_job(job) not in done]
+
+    def key_in_done(row: Mapping[str, str]) -> bool:
+        return _job_key(row["category"], row["scenario"], row["episode"], row["seed"]) in done
+
+    with (
+        CsvLog(out / UNFINISHED_STEPS, STEP_COLUMNS, keep=key_in_done) as steps_log,
+        CsvLog(out / UNFINISHED_EPISODES, EPISODE_COLUMNS, keep=key_in_done) as episodes_log,
+    ):
+
+        def finished(row: dict[str, Any]) -> None:
+            # Its steps first: an episode row in the log vouches for all of its steps.
+            for step in row.get("steps", ()):
+                steps_log.write(step)
+            episodes_log.write(row)
+            if progress is not None:
+                progress(row)
+
+        played = evaluate(spec, todo, workers, hook if not done else None, finished, address)
+    by_key = {**done, **{_key_of_row(row): row for row in played}}
+    rows = [by_key[_key_of_job(job)] for job in jobs]
     summary = write_results(out, rows, categories)
     protocol = {k: v for k, v in asdict(spec.config.eval).items() if k not in ("episodes", "seed")}
     write_run_json(out, command=command, protocol=protocol, **stamp)
+    for name in (UNFINISHED_EPISODES, UNFINISHED_STEPS, UNFINISHED):
+        (out / name).unlink(missing_ok=True)
     return summary
 
 
@@ -722,13 +876,22 @@ _FLOAT_COLUMNS = ("success_rate", "grasp_success", "wall_s", "action_efficiency"
 
 
 def _typed_row(row: Mapping[str, str]) -> dict[str, Any]:
-    """An episodes.csv row with its numbers as `evaluate_episode` made them (empty: NaN)."""
+    """An episodes.csv row with its numbers as `evaluate_episode` made them (empty: NaN).
+
+    The rates are recomputed from the counts (`episode_metrics`), so they are the very
+    floats an evaluation computes, not their 6-digit CSV form.
+    """
     typed: dict[str, Any] = dict(row)
     for key in _INT_COLUMNS:
         typed[key] = int(row[key])
     for key in _FLOAT_COLUMNS:
         typed[key] = math.nan if row[key] == "" else float(row[key])
     typed["completed"] = row["completed"] == "1"
+    objects, actions, placed = typed["objects"], typed["actions"], typed["placed"]
+    grasps, held = typed["grasps"], typed["grasp_successes"]
+    typed["success_rate"] = placed / actions if actions else 0.0
+    typed["grasp_success"] = held / grasps if grasps else math.nan
+    typed["action_efficiency"] = objects / actions if typed["completed"] and actions else math.nan
     return typed
 
 

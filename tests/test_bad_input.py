@@ -1,0 +1,209 @@
+"""Every bad input of docs/errors.md: one line naming what is wrong, exit code 1, nothing
+written. The table in docs/errors.md is rendered from CASES, so the page and the behaviour
+cannot drift apart."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from gsctl.cli import app
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "errors.md"
+BEGIN, END = "<!-- cases: begin -->", "<!-- cases: end -->"
+runner = CliRunner()
+
+
+def _nothing(folder: Path) -> None:
+    """No files needed."""
+
+
+def _garbage_checkpoint(folder: Path) -> None:
+    (folder / "model.pt").write_bytes(b"\x00\x01 not a checkpoint")
+
+
+def _smoke_checkpoint(folder: Path) -> None:
+    import torch
+
+    from gsctl.checkpoints import checkpoint_payload, save_torch
+    from gsctl.config import smoke
+    from gsctl.model.qnet import QNetwork
+
+    torch.manual_seed(0)
+    config = smoke()
+    qnet = QNetwork(config.model, config.workspace.pixels)
+    save_torch(checkpoint_payload(config, qnet.state_dict(), {}, {}), folder / "c.pt")
+
+
+def _bad_scenario(folder: Path) -> None:
+    (folder / "bad.toml").write_text(
+        'name = "bad"\n[[objects]]\nshape = "sphere"\nposition = [0.0, 0.0]\n'
+    )
+
+
+def _empty_run(folder: Path) -> None:
+    (folder / "run").mkdir()
+
+
+def _foreign_unfinished(folder: Path) -> None:
+    (folder / "o").mkdir()
+    (folder / "o" / "unfinished.json").write_text('{"policy": "heuristic"}\n')
+
+
+@dataclass(frozen=True)
+class Case:
+    """One bad input and what gsctl answers."""
+
+    args: str
+    """The command line after `gsctl`; DIR is a fresh folder."""
+    says: str
+    """The whole error line, with DIR for that folder."""
+    setup: Callable[[Path], None] = field(default=_nothing)
+    """Writes the files the command line names."""
+    writes: str = "o"
+    """A path under DIR that must not exist afterwards."""
+
+
+CASES: tuple[Case, ...] = (
+    Case("frobnicate", "error: gsctl: No such command 'frobnicate'. (see gsctl --help)"),
+    Case(
+        "eval --density huge --out DIR/o",
+        "error: gsctl eval: Invalid value for '--density': Value error, 'huge' is not one of "
+        "'min', 'medium', 'max', 'complicated', 'packed', 'vpg-hard', 'vpg-random'. (see "
+        "gsctl eval --help)",
+    ),
+    Case(
+        "train --episodes 0 --run-dir DIR/o",
+        "error: gsctl train: Invalid value for '--episodes': Input should be greater than or "
+        "equal to 1 (see gsctl train --help)",
+    ),
+    Case(
+        "train --preset smoke --backbone vgg --run-dir DIR/o",
+        "error: --backbone: unknown backbone 'vgg'; expected one of densenet121, resnet101, "
+        "dense_lite, res_lite",
+    ),
+    Case(
+        "train --preset smoke --pretrained DIR/nothing.pth --run-dir DIR/o",
+        "error: --pretrained: file not found: DIR/nothing.pth",
+    ),
+    Case(
+        "train --preset smoke --set train.gama=0.3 --run-dir DIR/o",
+        "error: --set train.gama: train has no field 'gama'",
+    ),
+    Case(
+        "train --preset smoke --set train.gamma=2 --run-dir DIR/o",
+        "error: --set train.gamma: expected 0 to 1, got '2'",
+    ),
+    Case(
+        "train --preset smoke --set train.null_target=zero --run-dir DIR/o",
+        "error: --set train.null_target: expected one of bootstrap, reward, got 'zero'",
+    ),
+    Case(
+        "train --preset smoke --resume --run-dir DIR/run",
+        "error: DIR/run: no config.json here; nothing to resume",
+        _empty_run,
+    ),
+    Case(
+        "train --resume --run-dir DIR/run --set train.gamma=0.3",
+        "error: --set changes a run's configuration; it cannot be combined with --resume",
+        _empty_run,
+    ),
+    Case(
+        "eval --checkpoint DIR/none.pt --out DIR/o",
+        "error: --checkpoint: DIR/none.pt not found",
+    ),
+    Case(
+        "eval --checkpoint DIR/model.pt --out DIR/o",
+        "error: DIR/model.pt: not a readable checkpoint (UnpicklingError)",
+        _garbage_checkpoint,
+    ),
+    Case(
+        "eval --checkpoint DIR/c.pt --set model.width=8 --out DIR/o",
+        "error: --set model.width: a learned policy's network is its checkpoint's; set sim, "
+        "rewards, train or eval fields",
+        _smoke_checkpoint,
+    ),
+    Case(
+        "eval --policy random --preset smoke --set sim.feed=air --out DIR/o",
+        "error: --set sim.feed: expected one of drop, belt, got 'air'",
+    ),
+    Case(
+        "eval --policy heuristic --preset smoke --scenario DIR/bad.toml --out DIR/o",
+        "error: DIR/bad.toml: object 1 (sphere): unknown shape 'sphere'; expected one of cube, "
+        "cuboid, plank, pillar, cylinder, half_cylinder, triangular_prism, arch, l_block, "
+        "t_block or mesh",
+        _bad_scenario,
+    ),
+    Case(
+        "eval --policy random --preset smoke --density min --episodes 1 --out DIR/o",
+        "error: --out DIR/o: holds an unfinished evaluation made with other settings (checkpoint, "
+        "checkpoint_sha256, episodes, extra, feed, first_seed, jobs, policy, protocol, rules, "
+        "settings); continue it with its own command, or choose another --out",
+        _foreign_unfinished,
+        writes="o/episodes.csv",
+    ),
+    Case(
+        "test-clutter --policy heuristic --rules guard=x --out DIR/o",
+        "error: --rules: guard=x: expected a number",
+    ),
+    Case(
+        "compare dqn --preset smoke --out DIR/o",
+        "error: unknown variant 'dqn'; expected some of: gs baseline resnet no-slide-rewards "
+        "no-pretrained no-depth gs-gain gs-demo heuristic random, each optionally with "
+        "@section.field=value settings",
+    ),
+    Case(
+        "compare gs gs --preset smoke --out DIR/o",
+        "error: variant 'gs' is given twice",
+    ),
+    Case(
+        "compare gs@train.gamma=-1 --preset smoke --out DIR/o",
+        "error: variant 'gs@train.gamma=-1': train.gamma: expected 0 to 1, got '-1'",
+    ),
+    Case(
+        "paired DIR/a DIR/b --out DIR/o",
+        "error: DIR/a: no episodes.csv (expected an evaluation folder)",
+    ),
+    Case(
+        "ship DIR/none --out DIR/o",
+        "error: DIR/none/checkpoints/latest.pt: checkpoint file not found",
+    ),
+    Case(
+        "curve DIR/none --out DIR/o",
+        "error: DIR/none: no episodes.csv here",
+    ),
+)
+
+
+def _answer(case: Case, folder: Path) -> tuple[int, str]:
+    case.setup(folder)
+    args = case.args.replace("DIR", str(folder)).split()
+    result = runner.invoke(app, args)
+    return result.exit_code, result.output.strip().replace(str(folder), "DIR")
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.args.split(" --out")[0] for c in CASES])
+def test_a_bad_input_is_one_line_naming_it(tmp_path, case):
+    code, text = _answer(case, tmp_path)
+    assert code == 1, text
+    assert "\n" not in text and "Traceback" not in text, text
+    assert text.startswith(case.says), text
+    assert not (tmp_path / case.writes).exists()
+
+
+def table() -> str:
+    """docs/errors.md's table of CASES."""
+    lines = ["| input | what gsctl says (the line starts so) |", "|---|---|"]
+    lines += [f"| `gsctl {case.args}` | `{case.says}` |" for case in CASES]
+    return "\n".join(lines)
+
+
+def test_the_documented_table_is_the_tested_one():
+    text = DOC.read_text(encoding="utf-8")
+    assert BEGIN in text and END in text
+    documented = text.split(BEGIN, 1)[1].split(END, 1)[0].strip()
+    assert documented == table(), "docs/errors.md: regenerate the table from tests.CASES"
