@@ -176,6 +176,8 @@ class PlayedStep:
     (-1: an actor's own initial weights)."""
     objects_before: int = -1
     """Objects in the workspace when the action started (-1: not known)."""
+    target: str = ""
+    """The kind of object under the action's pixel before it ran; empty over the belt."""
 
     @staticmethod
     def of(step: Step, rewards: RewardConfig, weights_version: int = -1) -> PlayedStep:
@@ -197,6 +199,7 @@ class PlayedStep:
             step.outcome,
             weights_version=weights_version,
             objects_before=step.objects_before,
+            target=str(step.info.get("target", "")),
         )
 
 

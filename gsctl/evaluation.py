@@ -134,6 +134,7 @@ STEP_COLUMNS: tuple[str, ...] = (
     "changed",
     "outcome",
     "reason",
+    "target",
 )
 """steps.csv columns of an evaluation: one row per action (docs/formats.md)."""
 

@@ -113,6 +113,7 @@ def step_fields(step: Step) -> dict[str, Any]:
         "reason": outcome.reason,
         "outcome": outcome_label(outcome),
         "objects_before": step.objects_before,
+        "target": str(step.info.get("target", "")),
     }
 
 

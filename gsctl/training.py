@@ -6,10 +6,10 @@ A run folder holds:
     episodes.csv       one row per episode (EPISODE_COLUMNS);
     checkpoints/latest.pt    weights, optimizer, counters and RNG states after the
                        last finished episode (written every episode);
-    checkpoints/replay.pt    the replay memory matching latest.pt, its transitions in
-                       checkpoints/replay/ (gsctl.replay_files: each save writes the
-                       episode's new transitions only; replay.prev.pt is the one
-                       before, for a kill between replay.pt and latest.pt);
+    checkpoints/replay/      the replay memory matching latest.pt (gsctl.replay_files:
+                       index.json, the memory less its transitions, and items-*.npz, each
+                       save writing the episode's new transitions only; index.prev.json
+                       is the one before, for a kill between index.json and latest.pt);
     checkpoints/episode_NNNNN.pt   numbered weights every `checkpoint_every` episodes.
 
 Resume restarts from latest.pt: the episode that was running when the process
@@ -27,7 +27,7 @@ episode. Then the learner makes `train.demo_updates` replay-only updates on them
 ordinary loss: DQfD's large-margin term is left out), and training proper starts with
 that memory and those weights. The demonstrations are not training episodes: they are
 not in episodes.csv or the episode budget, and their updates count in the iterations.
-The phase is checkpointed like the episodes (latest.pt and replay.pt at episode 0,
+The phase is checkpointed like the episodes (latest.pt and the replay files at episode 0,
 after every demonstration and every `DEMO_SAVE_EVERY` updates, with its own counters
 in `progress["demo"]`), so a resume continues it where it stopped and never plays or
 trains on it twice.
@@ -109,6 +109,7 @@ STEP_COLUMNS: tuple[str, ...] = (
     "weights_version",
     "outcome",
     "objects_before",
+    "target",
 )
 """steps.csv columns: the original contract first, then additions (docs/formats.md)."""
 
@@ -365,8 +366,8 @@ class Trainer(EpisodeHook):
         self.rng = np.random.default_rng([self.config.train.seed, self.episode])
 
     def _save(self, numbered: bool = True) -> None:
-        """latest.pt and replay.pt, and (`numbered`, every checkpoint_every episodes) the
-        numbered weights."""
+        """latest.pt and the replay files, and (`numbered`, every checkpoint_every episodes)
+        the numbered weights."""
         progress = {
             "episode": self.episode,
             "iteration": int(self.learner.iteration),
@@ -381,7 +382,7 @@ class Trainer(EpisodeHook):
         replay = learner_state.pop("replay", None)
         learner_state.pop("network", None)  # stored once, as the checkpoint's "model"
         if replay is not None:
-            # replay.pt first: latest.pt, written last, names the replay.pt it belongs to.
+            # The replay index first: latest.pt, written last, names the index it belongs to.
             progress["replay_token"] = self.replay_files.save(self.episode, replay)
         payload = checkpoint_payload(
             self.config, self.learner.qnet.state_dict(), learner_state, progress
@@ -456,6 +457,7 @@ class Trainer(EpisodeHook):
             "weights_version": step.weights_version,
             "outcome": outcome_label(outcome),
             "objects_before": step.objects_before,
+            "target": step.target,
         }
         return loss, row
 

@@ -86,6 +86,9 @@ def test_policies_write_both_csv_files_with_values_in_range(tmp_path, policy):
     assert sum(r["action"] == "grasp" for r in steps) == int(row["grasps"])
     assert {r["outcome"] for r in steps} <= set(OUTCOME_LABELS)
     assert int(steps[0]["objects_before"]) == 3
+    assert {r["target"] for r in steps} <= {"", "cube", "cylinder", "plank"}
+    if policy == "heuristic":  # it acts on objects, so the ray under its pixel meets one
+        assert any(r["target"] for r in steps)
     for before, after in zip(steps, steps[1:], strict=False):
         placed = before["outcome"] == "placed"
         assert int(after["objects_before"]) <= int(before["objects_before"]) - placed
@@ -272,13 +275,14 @@ def test_packed_density_runs_random_packed_grids(tmp_path):
 
 def _fake_rows(jobs):
     """Episode rows as evaluate returns them, without playing: one per job."""
+    placed = [5 if i % 5 == 4 else i % 5 for i in range(len(jobs))]
     return [
         {"category": j.category, "scenario": "", "episode": j.episode, "seed": j.seed,
-         "objects": 5, "placed": i % 5, "actions": 7, "grasps": i % 2, "grasp_successes": 0,
-         "slides": 2, "slide_changes": 1, "completed": i % 5 == 4, "success_rate": 0.1 * i,
-         "grasp_success": 0.0 if i % 2 else math.nan, "wall_s": 1.5,
-         "action_efficiency": 0.7 if i % 5 == 4 else math.nan, "removed": 0,
-         "policy": "heuristic", "end": "cut off", "rules": "guard"}
+         "objects": 5, "placed": placed[i], "actions": 7, "grasps": i % 2, "grasp_successes": 0,
+         "slides": 2, "slide_changes": 1, "completed": placed[i] == 5,
+         "success_rate": placed[i] / 7, "grasp_success": 0.0 if i % 2 else math.nan,
+         "wall_s": 1.5, "action_efficiency": 5 / 7 if placed[i] == 5 else math.nan,
+         "removed": 0, "policy": "heuristic", "end": "cut off", "rules": "guard"}
         for i, j in enumerate(jobs)
     ]  # fmt: skip
 

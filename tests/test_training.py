@@ -161,7 +161,7 @@ def test_a_resumed_run_trains_exactly_as_one_that_never_stopped(tmp_path, one_th
     first = Trainer(config, stopped)
     first.run(stop=lambda: first.episode >= 2)
     # The replay memory went to disk as chunks of transitions, none written twice.
-    chunks = sorted((stopped / "checkpoints" / "replay").glob("items-*.pt"))
+    chunks = sorted((stopped / "checkpoints" / "replay").glob("items-*.npz"))
     firsts = [int(path.name.split("-")[1]) for path in chunks]
     assert chunks and firsts == sorted(set(firsts))
     Trainer(config, stopped, resume=True).run()

@@ -21,7 +21,7 @@ Memory: heights are kept as float16 (0.03 mm resolution at 5 cm, far below a
 pixel's height noise) and handed back as float32. When a transition's state
 equals the previous transition's next state (consecutive steps of an episode),
 the stored arrays are shared, so a run keeps about one copy of each state, in
-memory and in pickled checkpoints alike.
+memory and on disk alike (gsctl.replay_files stores each distinct state once per file).
 """
 
 from __future__ import annotations
@@ -219,8 +219,10 @@ class PrioritizedReplay:
         and `added`, the transitions ever added (which numbers each slot's item in the order
         of addition, for gsctl.replay_files).
 
-        Items are plain dicts of numpy arrays and numbers; consecutive transitions
-        share their state arrays, which pickling keeps as one copy.
+        Items are plain dicts: `color`, `next_color` (H, W, 3) uint8, `height`,
+        `next_height` (H, W) float16 metres, `action` (kind, rotation, row, col), `reward`,
+        `done` and `success` (bool or None). Consecutive transitions share their state
+        arrays (one's next_color and next_height are the next one's color and height).
         """
         return {
             "capacity": self.capacity,

@@ -133,6 +133,7 @@ class Cell:
         self.placed_total = 0
         self.lost_total = 0
         self._objects: list[int] = []
+        self._labels: dict[int, str] = {}
         self._belt_running = False
         self.beam_stopped_belt = False
         """The IR beam stopped the last belt feed (not the end of its distance)."""
@@ -422,6 +423,15 @@ class Cell:
         """Body ids of the objects in the world, in spawn order."""
         return list(self._objects)
 
+    def object_under(self, x: float, y: float) -> str:
+        """The kind (`ObjectSpec.label`) of the object that a vertical ray down at workspace
+        point (x, y) meets first; empty when it meets the belt or nothing. One ray test: it
+        reads the scene and moves nothing."""
+        top = self.to_world(x, y, self.sim.camera_ray_top)
+        bottom = self.to_world(x, y, -0.01)
+        hit = p.rayTest(top, bottom, physicsClientId=self.client)[0]
+        return self._labels.get(hit[0], "")
+
     def load(self, specs: Sequence[ObjectSpec]) -> list[int]:
         """Bring the objects of `specs` into the workspace and let them come to rest.
 
@@ -468,6 +478,7 @@ class Cell:
             ]
         bodies = spawn_objects(self.client, specs, self.ws)
         self._objects.extend(bodies)
+        self._labels.update({body: spec.label for body, spec in zip(bodies, specs, strict=True)})
         self._invalidate()
         return bodies
 
@@ -538,6 +549,7 @@ class Cell:
         low, high = self._body_box(body)
         p.removeBody(body, physicsClientId=self.client)
         self._objects.remove(body)
+        self._labels.pop(body, None)
         if self.sensor.may_see(low, high):
             self._invalidate()
 

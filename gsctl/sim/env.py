@@ -214,10 +214,12 @@ class GraspSlideEnv(gym.Env):
             dropped, changed (bools), reason (str), lost (objects that left the workspace
             during this action; the action then fails), objects (at reset), objects_left,
             objects_removed (lost outside the workspace this episode), placed_total,
-            sim_seconds and physics_steps (this action), action_cap.
+            sim_seconds and physics_steps (this action), action_cap, and target (the kind
+            of object under the action's pixel before it ran; empty over the belt).
         """
         action = self._parse(action)
         point, yaw = self.action_point(action)
+        target = self.cell.object_under(*pixel_to_xy(action.row, action.col, self.config.workspace))
         steps_before = self.cell.physics_steps
         if action.kind == GRASP:
             outcome = grasp(self.cell, point, yaw)
@@ -240,6 +242,7 @@ class GraspSlideEnv(gym.Env):
             self._no_change >= self.config.sim.no_change_limit or self._actions >= self._cap
         )
         info = self._info(outcome, steps=self.cell.physics_steps - steps_before)
+        info["target"] = target
         return obs, value, terminated, truncated, info
 
     def _observation(self) -> dict[str, np.ndarray]:
