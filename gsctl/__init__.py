@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from gsctl.gym_env import register_envs as _register_envs
+from gsctl.sim.gym_env import register_envs as _register_envs
 
 __version__ = "0.2.0"
 

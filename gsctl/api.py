@@ -6,9 +6,9 @@
     summary = gsctl.evaluate(densities=["min"], episodes=5)
 
 These names are exported by `gsctl` itself (docs/api.md). They wrap the modules the
-command line runs (gsctl.evaluation, gsctl.checkpoints, gsctl.sim.env), so a policy acts
-here exactly as under `gsctl eval`. Torch and pybullet are imported inside the functions,
-when first called.
+command line runs (gsctl.eval.evaluation, gsctl.train.checkpoints, gsctl.sim.env), so a
+policy acts here exactly as under `gsctl eval`. Torch and pybullet are imported inside the
+functions, when first called.
 """
 
 from __future__ import annotations
@@ -19,13 +19,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from gsctl.errors import GsctlError
-from gsctl.gym_env import make_env
+from gsctl.core.errors import GsctlError
+from gsctl.sim.gym_env import make_env
 
 if TYPE_CHECKING:
-    from gsctl.actions import Action
     from gsctl.agents.greedy import GreedyQPolicy
-    from gsctl.config import Config
+    from gsctl.core.actions import Action
+    from gsctl.core.config import Config
 
 __all__ = ["GreedyPolicy", "evaluate", "load_policy", "make_env"]
 
@@ -71,7 +71,7 @@ class GreedyPolicy:
                 belt}, H = W = config.workspace.pixels (the environment's observation).
 
         Returns:
-            The gsctl.actions.Action to pass to `env.step`.
+            The gsctl.core.actions.Action to pass to `env.step`.
 
         Raises:
             GsctlError: an observation of another shape than the network's.
@@ -101,7 +101,7 @@ class GreedyPolicy:
         """
         if self._last is None:
             raise GsctlError("observe: no action to observe; call act first")
-        from gsctl.rollout import outcome_of
+        from gsctl.loop.rollout import outcome_of
 
         self._policy.record_outcome(self._last, outcome_of(self._last.kind, info))
 
@@ -112,7 +112,7 @@ def load_policy(
     """A checkpoint as a greedy policy, acting as `gsctl eval --checkpoint PATH` does.
 
     Args:
-        path: a gsctl checkpoint; None: the shipped gsctl.checkpoints.DEFAULT_CHECKPOINT.
+        path: a gsctl checkpoint; None: the shipped gsctl.train.checkpoints.DEFAULT_CHECKPOINT.
         rules: evaluation rules (a spec of docs/rules.md, e.g. "paper" or "gsctl");
             None: the rules stored in the checkpoint.
         device: torch device, "cpu" or "cuda".
@@ -121,7 +121,7 @@ def load_policy(
         CheckpointError: a missing or unusable checkpoint.
         ConfigError: rules that do not parse.
     """
-    from gsctl.evaluation import build_policy, policy_rules, policy_spec
+    from gsctl.eval.evaluation import build_policy, policy_rules, policy_spec
 
     spec = policy_spec("learned", Path(path) if path is not None else None, "lite", device, rules)
     policy, _ = build_policy(spec)
@@ -168,7 +168,9 @@ def evaluate(
     Raises:
         GsctlError: any bad argument, named as the command line names its option.
     """
-    from gsctl import evaluation
+    from gsctl.eval.evaluation import evaluate as evaluate_jobs
+    from gsctl.eval.evaluation import plan_evaluation, policy_spec, summarize
+    from gsctl.eval.folders import run_evaluation
 
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise GsctlError(f"episodes: expected at least 1, got {episodes!r}")
@@ -176,14 +178,12 @@ def evaluate(
         raise GsctlError(f"workers: expected at least 1, got {workers!r}")
     chosen = [densities] if isinstance(densities, str) else list(densities or [])
     files = [Path(f) for f in scenarios]
-    jobs, categories = evaluation.plan_evaluation(
-        chosen or ([] if files else ["max"]), files, episodes, seed
-    )
-    spec = evaluation.policy_spec(
+    jobs, categories = plan_evaluation(chosen or ([] if files else ["max"]), files, episodes, seed)
+    spec = policy_spec(
         policy, Path(checkpoint) if checkpoint is not None else None, preset, "auto", rules,
         feed=feed,
     )  # fmt: skip
     if out is not None:
         command = f"gsctl.evaluate(policy={policy!r}, episodes={episodes}, seed={seed})"
-        return evaluation.run_evaluation(spec, jobs, categories, Path(out), command, workers)
-    return evaluation.summarize(evaluation.evaluate(spec, jobs, workers), categories)
+        return run_evaluation(spec, jobs, categories, Path(out), command, workers)
+    return summarize(evaluate_jobs(spec, jobs, workers), categories)

@@ -15,7 +15,8 @@ from typing import Any
 
 import pytest
 
-from gsctl.config import Config, lite
+from gsctl.core.config import Config
+from gsctl.core.presets import lite
 
 
 @pytest.fixture(scope="module")
@@ -45,12 +46,7 @@ def write_checkpoint() -> Callable[..., Path]:
         import torch
 
         from gsctl.model.qnet import QNetwork
-
-        try:
-            from gsctl.checkpoints import checkpoint_payload, save_torch
-        except ImportError:  # the layout before gsctl.checkpoints; drop once it is settled
-            from gsctl.results import save_torch
-            from gsctl.training import checkpoint_payload
+        from gsctl.train.checkpoints import checkpoint_payload, save_torch
 
         if qnet is None:
             torch.manual_seed(seed)
@@ -98,8 +94,8 @@ def transition_chain() -> Callable[[int], list[Any]]:
     def chain(n: int) -> list[Any]:
         import numpy as np
 
-        from gsctl.actions import GRASP, Action
         from gsctl.agents.replay import Transition
+        from gsctl.core.actions import GRASP, Action
 
         rng = np.random.default_rng(7)
         states = [

@@ -15,8 +15,21 @@ import pytest
 import ray
 import torch
 
-from gsctl.actions import GRASP, Action, Outcome
-from gsctl.actors import (
+from gsctl.agents.policy import Decision
+from gsctl.core.actions import GRASP, Action, Outcome
+from gsctl.core.cluster import ray_session
+from gsctl.core.hosts import usable_cpus
+from gsctl.core.presets import smoke
+from gsctl.core.results import read_csv
+from gsctl.loop.rollout import (
+    TRAIN_CATEGORY,
+    EpisodeResult,
+    Step,
+    episode_seed,
+    training_reset_options,
+)
+from gsctl.tools.bench_throughput import measure_throughput
+from gsctl.train.actors import (
     ActorPool,
     EpisodeEnd,
     PlayedStep,
@@ -24,22 +37,9 @@ from gsctl.actors import (
     as_tensors,
     checked_actors,
     played_steps,
-    ray_session,
-    usable_cpus,
 )
-from gsctl.agents.policy import Decision
-from gsctl.bench import measure_throughput
-from gsctl.checkpoints import load_checkpoint
-from gsctl.config import smoke
-from gsctl.results import read_csv
-from gsctl.rollout import (
-    TRAIN_CATEGORY,
-    EpisodeResult,
-    Step,
-    episode_seed,
-    training_reset_options,
-)
-from gsctl.training import Trainer
+from gsctl.train.checkpoints import load_checkpoint
+from gsctl.train.training import Trainer
 
 
 @pytest.fixture(scope="module")

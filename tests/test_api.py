@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import gsctl
-from gsctl.actions import Action
-from gsctl.checkpoints import DEFAULT_CHECKPOINT, CheckpointError
-from gsctl.errors import GsctlError
+from gsctl.core.actions import Action
+from gsctl.core.errors import GsctlError
+from gsctl.train.checkpoints import DEFAULT_CHECKPOINT, CheckpointError
 
 API_DOC = Path(__file__).resolve().parent.parent / "docs" / "api.md"
 

@@ -29,9 +29,9 @@ def _garbage_checkpoint(folder: Path) -> None:
 def _smoke_checkpoint(folder: Path) -> None:
     import torch
 
-    from gsctl.checkpoints import checkpoint_payload, save_torch
-    from gsctl.config import smoke
+    from gsctl.core.presets import smoke
     from gsctl.model.qnet import QNetwork
+    from gsctl.train.checkpoints import checkpoint_payload, save_torch
 
     torch.manual_seed(0)
     config = smoke()

@@ -14,23 +14,21 @@ import pytest
 import torch
 from rich.console import Console
 
-from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, slide_direction
 from gsctl.agents.heuristic import FINGERTIP_RADIUS_M, OCCUPIED_M
-from gsctl.bench import (
+from gsctl.core.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, slide_direction
+from gsctl.core.presets import smoke
+from gsctl.tools.bench import (
     SERIES,
     SETTINGS,
-    THROUGHPUT_KEYS,
-    BenchError,
-    PeakMemory,
     bench_table,
-    current_rss,
     grasp_action,
     run_bench,
-    run_memory_step,
     slide_action,
     write_json,
 )
-from gsctl.config import smoke
+from gsctl.tools.bench_memory import PeakMemory, current_rss, run_memory_step
+from gsctl.tools.bench_throughput import THROUGHPUT_KEYS
+from gsctl.tools.bench_timing import BenchError
 
 MIB = 1024 * 1024
 BLOCK_MIB = 64
@@ -169,7 +167,7 @@ def scene() -> dict[str, np.ndarray]:
 
 
 def test_slide_starts_on_free_belt_and_pushes_into_the_object() -> None:
-    from gsctl.config import lite
+    from gsctl.core.presets import lite
 
     config = lite()
     obs = scene()
@@ -188,7 +186,7 @@ def test_slide_starts_on_free_belt_and_pushes_into_the_object() -> None:
 
 
 def test_grasp_targets_the_object() -> None:
-    from gsctl.config import lite
+    from gsctl.core.presets import lite
 
     action = grasp_action(lite(), scene())
     assert action.kind == GRASP

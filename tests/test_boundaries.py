@@ -1,5 +1,7 @@
 """Package boundaries: the simulator without torch, the networks and policies without pybullet,
-and no import cycle among gsctl's own modules (imports inside functions included)."""
+no import cycle among gsctl's own modules (imports inside functions included), no import from
+a higher layer (docs/architecture.md), only the entry points at the package's root, and no
+module over MAX_LINES lines."""
 
 from __future__ import annotations
 
@@ -50,6 +52,13 @@ def test_the_simulator_imports_without_torch() -> None:
     report = fresh_import(["gsctl.sim.env", "gsctl.sim"], "torch")
     assert "gsctl.sim.env" in report["modules"] and len(report["modules"]) > 2
     assert not report["loaded"], f"importing {report['culprit']} loaded torch"
+
+
+def test_the_scenes_import_without_pybullet_or_torch() -> None:
+    for forbidden in ("pybullet", "torch"):
+        report = fresh_import(["gsctl.scenes"], forbidden)
+        assert {"gsctl.scenes.scenarios", "gsctl.scenes.vpg"} <= set(report["modules"])
+        assert not report["loaded"], f"importing {report['culprit']} loaded {forbidden}"
 
 
 def test_the_networks_and_policies_import_without_pybullet() -> None:
@@ -193,3 +202,79 @@ def test_gsctl_has_no_import_cycle() -> None:
         lines.append(" -> ".join(cycle))
         lines += [f"    {a} -> {b} ({where[a, b]})" for a, b in zip(cycle, cycle[1:], strict=False)]
     assert not cycles, "import cycles among gsctl's modules:\n" + "\n".join(lines)
+
+
+# --- layers ------------------------------------------------------------------------------------
+
+# The layers, each with the layers right below it (docs/architecture.md). A layer's modules
+# may import their own layer and every layer below it, the layers those name included.
+LAYERS: dict[str, tuple[str, ...]] = {
+    "core": (),
+    "scenes": ("core",),
+    "sim": ("scenes",),
+    "model": ("core",),
+    "agents": ("model",),
+    "loop": ("sim", "agents"),
+    "train": ("loop",),
+    "eval": ("train",),
+    "tools": ("eval",),
+    "cli": ("tools",),
+}
+ROOT_FILES = {"__init__.py", "__main__.py", "api.py", "py.typed"}
+"""What gsctl/ itself holds besides the layers' packages: the package, `python -m gsctl` and
+the Python API, which may import any layer."""
+MAX_LINES = 700
+
+
+def below(layer: str) -> set[str]:
+    """The layers a layer's modules may import: itself and everything under it."""
+    allowed = {layer}
+    for lower in LAYERS[layer]:
+        allowed |= below(lower)
+    return allowed
+
+
+def layer_of(module: str) -> str | None:
+    """The layer of a gsctl module; None for the root modules (gsctl, __main__, api)."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 and parts[1] in LAYERS else None
+
+
+def test_the_layer_table_is_an_order() -> None:
+    assert below("cli") == set(LAYERS)
+    assert below("sim") == {"core", "scenes", "sim"}
+    assert below("agents") == {"core", "model", "agents"}
+    assert "sim" not in below("agents") and "model" not in below("sim")
+
+
+def test_no_module_imports_a_higher_layer() -> None:
+    graph, where = import_graph()
+    layered = [name for name in graph if layer_of(name) is not None]
+    assert {layer_of(name) for name in layered} == set(LAYERS)
+    wrong = []
+    for source in layered:
+        allowed = below(layer_of(source))
+        for target in sorted(graph[source]):
+            # gsctl/__init__.py (its __version__) runs before any gsctl module anyway.
+            if target == "gsctl":
+                continue
+            if layer_of(target) not in allowed:
+                wrong.append(f"{source} -> {target} ({where[source, target]})")
+    assert not wrong, "imports from a higher layer:\n" + "\n".join(wrong)
+
+
+def test_the_package_root_holds_the_entry_points_and_the_layers_only() -> None:
+    entries = [p for p in PACKAGE_DIR.iterdir() if p.name != "__pycache__"]
+    assert {p.name for p in entries if p.is_file()} == ROOT_FILES
+    assert {p.name for p in entries if p.is_dir()} == set(LAYERS)
+    for layer in LAYERS:
+        assert (PACKAGE_DIR / layer / "__init__.py").is_file(), layer
+
+
+def test_no_module_is_over_the_line_limit() -> None:
+    lengths = {
+        path.relative_to(SOURCE_ROOT).as_posix(): len(path.read_text().splitlines())
+        for path in sorted(PACKAGE_DIR.rglob("*.py"))
+    }
+    long = {path: count for path, count in lengths.items() if count > MAX_LINES}
+    assert not long, f"modules over {MAX_LINES} lines: {long}"

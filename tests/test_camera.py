@@ -10,7 +10,7 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from gsctl.config import SimConfig, WorkspaceConfig
+from gsctl.core.config import SimConfig, WorkspaceConfig
 from gsctl.sim.camera import HeightmapSensor, tiny_orthographic_matrix
 from gsctl.sim.cell import Cell
 from gsctl.sim.shapes import ObjectSpec, spawn_objects

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gsctl.actions import GRASP, Action, xy_to_pixel
 from gsctl.agents.clearance import finger_offsets, mask_blocked_grasps, open_jaw_clearance
-from gsctl.config import GRIPPER_MAX_OPENING_M, lite
+from gsctl.core.actions import GRASP, Action, xy_to_pixel
+from gsctl.core.config import GRIPPER_MAX_OPENING_M
+from gsctl.core.presets import lite
 from gsctl.sim.env import GraspSlideEnv
 from gsctl.sim.shapes import ObjectSpec
 

@@ -6,9 +6,10 @@ import pytest
 from rich.console import Console
 from typer.testing import CliRunner
 
-import gsctl.cli as cli
-from gsctl.cli import SUMMARY_HEADERS, app
-from gsctl.evaluation import ProgressLines
+import gsctl.cli.evaluate as cli_evaluate
+from gsctl.cli import app
+from gsctl.cli.evaluate import SUMMARY_HEADERS
+from gsctl.eval.evaluation import ProgressLines
 
 runner = CliRunner()
 
@@ -65,7 +66,7 @@ def test_a_bad_setting_is_one_line_and_writes_nothing(tmp_path, args, needles):
 
 
 def test_a_learned_policys_network_cannot_be_set(tmp_path, write_checkpoint):
-    from gsctl.config import smoke
+    from gsctl.core.presets import smoke
 
     checkpoint = write_checkpoint(tmp_path / "c.pt", smoke())
     out = tmp_path / "out"
@@ -156,7 +157,7 @@ def test_compare_no_eval_without_a_learned_variant_is_refused(tmp_path):
 
 
 def _episodes(path, first, count):
-    from gsctl.results import write_csv
+    from gsctl.core.results import write_csv
 
     rows = [
         {"episode": e, "success_rate": 0.1 * (e % 5), "grasp_success": 0.5, "iterations": 20 * e}
@@ -200,7 +201,7 @@ def test_curve_overlays_runs_that_cover_the_same_episodes(tmp_path):
 
 
 def test_an_actors_run_is_drawn_against_the_updates_made_by_each_logged_episode():
-    from gsctl.visualize import training_curves
+    from gsctl.core.plots import training_curves
 
     # Episode 1 was played beside episode 0 and ended first, at a lower update count.
     rows = [{"episode": e, "success_rate": 0.5, "grasp_success": 0.5, "iterations": n}
@@ -268,7 +269,7 @@ def test_the_belt_feed_reaches_training_and_evaluation(tmp_path):
 
 
 def test_the_paper_preset_feeds_on_the_belt_and_lite_drops():
-    from gsctl.config import preset
+    from gsctl.core.presets import preset
 
     assert preset("paper").sim.feed == "belt" and preset("lite").sim.feed == "drop"
 
@@ -285,9 +286,9 @@ def _summary(categories):
 @pytest.mark.parametrize("width", [80, 140])
 def test_the_summary_table_fits_its_width_with_whole_headers(width, monkeypatch):
     console = Console(width=width, record=True)
-    monkeypatch.setattr(cli, "console", console)
+    monkeypatch.setattr(cli_evaluate, "console", console)
     title = "test-clutter (learned, rules guard=0.02,grasp-clearance,slide-margin=0.1)"
-    console.print(cli._summary_table(title, _summary(["min", "complicated"]), width))
+    console.print(cli_evaluate._summary_table(title, _summary(["min", "complicated"]), width))
     text = console.export_text()
     assert "…" not in text
     assert max(len(line.rstrip()) for line in text.splitlines()) <= width
@@ -311,12 +312,12 @@ def test_progress_lines_say_what_finished_and_what_is_left():
 
 
 def test_test_clutters_table_puts_the_papers_figures_beside_each_category(monkeypatch):
-    from gsctl.config import PAPER_TABLE1
+    from gsctl.core.config import PAPER_TABLE1
 
     console = Console(width=140, record=True)
-    monkeypatch.setattr(cli, "console", console)
+    monkeypatch.setattr(cli_evaluate, "console", console)
     rows = _summary(["min", "max", "complicated"])
-    console.print(cli._summary_table("test-clutter", rows, 140, PAPER_TABLE1))
+    console.print(cli_evaluate._summary_table("test-clutter", rows, 140, PAPER_TABLE1))
     text = console.export_text()
     assert "paper" in text
     for line, cell in (

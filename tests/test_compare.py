@@ -10,23 +10,18 @@ from pathlib import Path
 import cv2
 import pytest
 
-from gsctl.compare import (
+from gsctl.core.presets import lite, paper, smoke
+from gsctl.core.results import read_csv, write_csv
+from gsctl.eval.compare import Learned, _check_existing, match_runs, run_compare, train_variants
+from gsctl.eval.compare_files import (
     CURVE_COLUMNS,
     TABLE_EXTRA,
     TRAINING_COLUMNS,
-    CompareError,
-    Learned,
-    _check_existing,
     curve_rows,
-    match_runs,
-    run_compare,
-    train_variants,
     training_rows,
-    variant_config,
 )
-from gsctl.config import lite, paper, smoke
-from gsctl.evaluation import SUMMARY_COLUMNS
-from gsctl.results import read_csv, write_csv
+from gsctl.eval.evaluation import SUMMARY_COLUMNS
+from gsctl.eval.variants import CompareError, variant_config
 
 LEARNED = ("gs", "baseline", "resnet", "no-slide-rewards", "no-pretrained", "no-depth")
 
@@ -387,7 +382,7 @@ def test_parallel_training_runs_no_more_variants_at_once_than_jobs(
         (tmp_path / f"{variant}.span").write_text(f"{start} {time.time()}")
         return variant, 0
 
-    monkeypatch.setattr("gsctl.compare._train_worker", fake_worker)
+    monkeypatch.setattr("gsctl.eval.compare._train_worker", fake_worker)
     names = ["gs", "baseline", "resnet", "no-depth"]
     to_train = [Learned(v, smoke(), tmp_path / "runs" / v, False) for v in names]
     lines: list[str] = []

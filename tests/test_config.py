@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from gsctl.actions import (
+from gsctl.core.actions import (
     GRASP,
     LEFT_SLIDE,
     RIGHT_SLIDE,
@@ -20,17 +20,15 @@ from gsctl.actions import (
     succeeded,
     xy_to_pixel,
 )
-from gsctl.config import (
+from gsctl.core.config import (
     Config,
     ConfigError,
     RewardConfig,
     SimConfig,
     WorkspaceConfig,
-    lite,
-    paper,
-    preset,
     rotation_yaw_deg,
 )
+from gsctl.core.presets import lite, paper, preset
 
 
 def test_paper_preset_is_the_papers_configuration():
@@ -128,7 +126,7 @@ def test_changed_area_is_in_square_metres_at_any_resolution():
 
 
 def test_a_setting_is_typed_by_its_field():
-    from gsctl.config import parse_setting
+    from gsctl.core.settings import parse_setting
 
     assert parse_setting("train.gamma=0.3") == ("train", "gamma", 0.3)
     assert parse_setting("train.episodes=50") == ("train", "episodes", 50)
@@ -160,7 +158,7 @@ def test_a_setting_is_typed_by_its_field():
     ],
 )
 def test_a_bad_setting_names_its_key_and_what_it_expects(text, needles):
-    from gsctl.config import parse_setting
+    from gsctl.core.settings import parse_setting
 
     with pytest.raises(ConfigError) as info:
         parse_setting(text)
@@ -171,7 +169,7 @@ def test_a_bad_setting_names_its_key_and_what_it_expects(text, needles):
 
 
 def test_settings_apply_in_order_and_keep_the_rest():
-    from gsctl.config import with_settings
+    from gsctl.core.settings import with_settings
 
     base = lite()
     changed = with_settings(
@@ -185,7 +183,7 @@ def test_settings_apply_in_order_and_keep_the_rest():
 
 
 def test_outcome_labels_name_what_each_action_did():
-    from gsctl.actions import OUTCOME_LABELS, outcome_label
+    from gsctl.core.actions import OUTCOME_LABELS, outcome_label
 
     cases = [
         (Outcome(GRASP, grasped=True, placed=True, changed=True), "placed"),

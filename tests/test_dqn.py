@@ -15,7 +15,6 @@ import pytest
 import torch
 from torch import nn
 
-from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action
 from gsctl.agents.dqn import GSLearner
 from gsctl.agents.policy import (
     Decision,
@@ -26,7 +25,9 @@ from gsctl.agents.policy import (
 )
 from gsctl.agents.replay import Transition
 from gsctl.agents.supervised import SupervisedLearner
-from gsctl.config import Config, smoke
+from gsctl.core.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action
+from gsctl.core.config import Config
+from gsctl.core.presets import smoke
 
 PIXELS = 12
 ROTATIONS = 4

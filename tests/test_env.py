@@ -6,9 +6,9 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, xy_to_pixel
-from gsctl.config import lite, smoke
-from gsctl.scenarios import complicated_scenarios, load_scenario
+from gsctl.core.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, xy_to_pixel
+from gsctl.core.presets import lite, smoke
+from gsctl.scenes.scenarios import complicated_scenarios, load_scenario
 from gsctl.sim.cell import Cell
 from gsctl.sim.env import FEED_ATTEMPTS, FeedError, GraspSlideEnv
 from gsctl.sim.shapes import ObjectSpec

@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from gsctl.actions import GRASP, OUTCOME_LABELS, RIGHT_SLIDE, Action
 from gsctl.agents.policy import Decision
 from gsctl.agents.rules import parse_rules
 from gsctl.cli import app
-from gsctl.config import lite, smoke
-from gsctl.evaluation import (
+from gsctl.core.actions import GRASP, OUTCOME_LABELS, RIGHT_SLIDE, Action
+from gsctl.core.presets import lite, smoke
+from gsctl.core.results import read_csv
+from gsctl.eval.evaluation import (
     EPISODE_COLUMNS,
     STEP_COLUMNS,
     SUMMARY_COLUMNS,
@@ -23,9 +24,8 @@ from gsctl.evaluation import (
     plan_jobs,
     policy_rules,
 )
-from gsctl.recording import EpisodeRecorder, action_caption
-from gsctl.results import read_csv
-from gsctl.rollout import run_episode
+from gsctl.eval.recording import EpisodeRecorder, action_caption
+from gsctl.loop.rollout import run_episode
 from gsctl.sim.env import GraspSlideEnv
 
 runner = CliRunner()
@@ -162,7 +162,7 @@ def test_video_captions_name_the_action_the_frames_show(monkeypatch):
     recorder = EpisodeRecorder(None, None)
     frames = []  # the caption lines of every frame, and where each action begins and ends
     recorder.recorder = type("Frames", (), {"add": lambda self, lines: frames.append(lines)})()
-    monkeypatch.setattr("gsctl.recording.caption", lambda image, lines: tuple(lines))
+    monkeypatch.setattr("gsctl.eval.recording.caption", lambda image, lines: tuple(lines))
     env = GraspSlideEnv(config, seed=0)
     real_step = env.step
 
@@ -290,7 +290,7 @@ def _fake_rows(jobs):
 def test_an_evaluation_folder_is_kept_only_for_the_same_episodes_policy_and_stamp(
     tmp_path, monkeypatch
 ):
-    import gsctl.evaluation as evaluation
+    import gsctl.eval.folders as folders
 
     jobs = plan_jobs(["min", "max"], [], 3, 1000)
     spec = PolicySpec(kind="heuristic", config=smoke())
@@ -300,15 +300,15 @@ def test_an_evaluation_folder_is_kept_only_for_the_same_episodes_policy_and_stam
         played.append(len(jobs))
         return _fake_rows(jobs)
 
-    monkeypatch.setattr(evaluation, "evaluate", fake_evaluate)
+    monkeypatch.setattr(folders, "evaluate", fake_evaluate)
     categories = ["min", "max"]
 
     def kept_or_played(spec, jobs, extra):
         """What compare does for a variant: keep the folder's evaluation, else play it."""
-        kept = evaluation.kept_summary(tmp_path, spec, jobs, categories, extra)
+        kept = folders.kept_summary(tmp_path, spec, jobs, categories, extra)
         if kept is not None:
             return kept
-        return evaluation.run_evaluation(spec, jobs, categories, tmp_path, "c", extra=extra)
+        return folders.run_evaluation(spec, jobs, categories, tmp_path, "c", extra=extra)
 
     first = kept_or_played(spec, jobs, {"train_episodes": 5})
     again = kept_or_played(spec, jobs, {"train_episodes": 5})
@@ -322,8 +322,8 @@ def test_an_evaluation_folder_is_kept_only_for_the_same_episodes_policy_and_stam
             else:
                 assert b[key] == value, key
     assert json.loads((tmp_path / "run.json").read_text())["train_episodes"] == 5
-    stamp = evaluation.run_stamp(spec, jobs, {"train_episodes": 5})
-    rows = evaluation.stored_rows(tmp_path, stamp, jobs)
+    stamp = folders.run_stamp(spec, jobs, {"train_episodes": 5})
+    rows = folders.stored_rows(tmp_path, stamp, jobs)
     assert rows[4]["completed"] is True and rows[3]["completed"] is False
     assert math.isnan(rows[0]["grasp_success"]) and rows[1]["placed"] == 1
     # Trained further, other scenes, other rules: played again.
@@ -334,5 +334,5 @@ def test_an_evaluation_folder_is_kept_only_for_the_same_episodes_policy_and_stam
     kept_or_played(paper, other, {"train_episodes": 6})
     assert played == [6, 6, 6, 6]
     # Without the check (eval, test-clutter) every call plays.
-    evaluation.run_evaluation(paper, other, categories, tmp_path, "c")
+    folders.run_evaluation(paper, other, categories, tmp_path, "c")
     assert played == [6, 6, 6, 6, 6]

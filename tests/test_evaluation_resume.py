@@ -11,15 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from gsctl.config import smoke
-from gsctl.evaluation import (
-    UNFINISHED,
-    UNFINISHED_EPISODES,
-    PolicySpec,
-    evaluate,
-    plan_jobs,
-)
-from gsctl.results import read_csv
+from gsctl.core.presets import smoke
+from gsctl.core.results import read_csv
+from gsctl.eval.evaluation import PolicySpec, evaluate, plan_jobs
+from gsctl.eval.folders import UNFINISHED, UNFINISHED_EPISODES
 
 TABLE1 = [sys.executable, "-m", "gsctl", "test-clutter", "--preset", "smoke", "--policy",
           "heuristic", "--episodes", "1", "--workers", "1", "--quiet"]  # fmt: skip

@@ -11,10 +11,11 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from gsctl.actions import pixel_to_xy
-from gsctl.checkpoints import CheckpointError, load_learned
-from gsctl.config import ACTION_NAMES, smoke
-from gsctl.export import (
+from gsctl.core.actions import pixel_to_xy
+from gsctl.core.config import ACTION_NAMES
+from gsctl.core.presets import smoke
+from gsctl.model.qnet import QNetwork, argmax_action
+from gsctl.tools.export import (
     ONNX_EXTRA_HINT,
     ExportError,
     export_checkpoint,
@@ -22,7 +23,7 @@ from gsctl.export import (
     run_onnx,
     sample_heightmaps,
 )
-from gsctl.model.qnet import QNetwork, argmax_action
+from gsctl.train.checkpoints import CheckpointError, load_learned
 
 TOLERANCE = 1e-4
 

@@ -8,7 +8,7 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from gsctl.config import SimConfig, WorkspaceConfig
+from gsctl.core.config import SimConfig, WorkspaceConfig
 from gsctl.sim.gripper import MAX_OPENING, TOOL_LENGTH
 from gsctl.sim.ur5 import Robot
 

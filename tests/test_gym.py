@@ -12,10 +12,10 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import gsctl
-from gsctl.actions import GRASP, Action
-from gsctl.config import EVAL_DENSITIES, PRESETS
-from gsctl.errors import GsctlError
-from gsctl.gym_env import DENSITY_IDS, ENTRY_POINT, ENV_ID
+from gsctl.core.actions import GRASP, Action
+from gsctl.core.config import EVAL_DENSITIES, PRESETS
+from gsctl.core.errors import GsctlError
+from gsctl.sim.gym_env import DENSITY_IDS, ENTRY_POINT, ENV_ID
 
 # A fresh interpreter: what `import gsctl` registers and loads.
 PROBE = """

@@ -7,9 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, action_direction, slide_direction
 from gsctl.agents.heuristic import OCCUPIED_M, HeuristicPolicy, RandomPolicy, find_blobs, segment
-from gsctl.config import Config, lite, paper
+from gsctl.core.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, action_direction, slide_direction
+from gsctl.core.config import Config
+from gsctl.core.presets import lite, paper
 
 RED, BLUE, GREY = (200, 40, 40), (40, 60, 200), (128, 128, 128)
 PRESETS = {"lite": lite, "paper": paper}

@@ -4,9 +4,9 @@ import math
 
 import pytest
 
-from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Outcome
-from gsctl.evaluation import plan_jobs, summarize
-from gsctl.rollout import episode_metrics, episode_seed
+from gsctl.core.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Outcome
+from gsctl.eval.evaluation import plan_jobs, summarize
+from gsctl.loop.rollout import episode_metrics, episode_seed
 
 
 def _row(category, objects, outcomes):

@@ -225,9 +225,12 @@ def run(eval):
 def test_the_scan_reads_every_module_and_finds_the_torch_loads() -> None:
     files, loads = scan_package()
     assert len(files) > 30
-    assert {PACKAGE_DIR / "checkpoints.py", PACKAGE_DIR / "model" / "backbones.py"} <= set(files)
+    assert {
+        PACKAGE_DIR / "train" / "checkpoints.py",
+        PACKAGE_DIR / "model" / "backbones.py",
+    } <= set(files)
     torch_loads = {load.where.partition(":")[0] for load in loads if load.name == "torch.load"}
-    assert {"gsctl/checkpoints.py", "gsctl/model/backbones.py"} <= torch_loads
+    assert {"gsctl/train/checkpoints.py", "gsctl/model/backbones.py"} <= torch_loads
 
 
 def test_nothing_in_gsctl_can_run_code_from_a_file() -> None:

@@ -8,9 +8,9 @@ import pytest
 from typer.testing import CliRunner
 
 from gsctl.cli import app
-from gsctl.evaluation import EPISODE_COLUMNS
-from gsctl.paired import PAIRED_COLUMNS, PairingError, paired_rows
-from gsctl.results import write_csv
+from gsctl.core.results import write_csv
+from gsctl.eval.evaluation import EPISODE_COLUMNS
+from gsctl.eval.paired import PAIRED_COLUMNS, PairingError, paired_rows
 
 runner = CliRunner()
 

@@ -185,7 +185,7 @@ def test_make_planner_kinds():
 
 @pytest.mark.slow
 def test_ur5_plans_over_a_wall():
-    from gsctl.config import lite
+    from gsctl.core.presets import lite
     from gsctl.sim.ur5 import PRACTICAL_LIMITS, Robot
 
     cfg = lite()

@@ -16,13 +16,13 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-import gsctl.pretrain as pretrain_module
+import gsctl.train.pretrain as pretrain_module
 from gsctl.cli import app
-from gsctl.config import lite, smoke
+from gsctl.core.presets import lite, smoke
 from gsctl.model.backbones import PretrainedError, build_trunk
 from gsctl.model.qnet import QNetwork
-from gsctl.pretrain import PRETRAIN_BACKBONES, PretrainError, card_path, run_pretrain
 from gsctl.sim.pretrain_data import SPLITS, PretrainSamples
+from gsctl.train.pretrain import PRETRAIN_BACKBONES, PretrainError, card_path, run_pretrain
 
 runner = CliRunner()
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Outcome, reward
+from gsctl.core.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Outcome, reward
 from gsctl.sim.cell import Cell
 from gsctl.sim.primitives import _Abort, _Motion, grasp, slide
 from gsctl.sim.shapes import SHAPES, ObjectSpec

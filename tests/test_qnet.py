@@ -11,7 +11,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from gsctl.config import ModelConfig, lite, paper, rotation_yaw_rad, smoke
+from gsctl.core.config import ModelConfig, rotation_yaw_rad
+from gsctl.core.presets import lite, paper, smoke
 from gsctl.model.backbones import dense_lite, set_bn_folding
 from gsctl.model.fcn import ActionFCN
 from gsctl.model.qnet import QNetwork, _padded_size, argmax_action

@@ -18,16 +18,17 @@ import pytest
 from rich.console import Console
 from typer.testing import CliRunner
 
-import gsctl.bench as bench_module
-import gsctl.cli as cli
-import gsctl.compare as compare_module
-import gsctl.pretrain as pretrain_module
+import gsctl.cli.base as cli_base
+import gsctl.eval.compare as compare_module
+import gsctl.tools.bench as bench_module
+import gsctl.train.pretrain as pretrain_module
 from gsctl.cli import app
-from gsctl.compare import Learned, _evaluation_progress, train_variants, variant_config
-from gsctl.config import smoke
-from gsctl.pretrain import run_pretrain
-from gsctl.results import write_csv
+from gsctl.core.presets import smoke
+from gsctl.core.results import write_csv
+from gsctl.eval.compare import Learned, _evaluation_progress, train_variants
+from gsctl.eval.variants import variant_config
 from gsctl.sim.pretrain_data import PretrainSamples
+from gsctl.train.pretrain import run_pretrain
 
 runner = CliRunner()
 
@@ -46,7 +47,7 @@ class Updates(list):
 
 
 def test_quiet_progress_prints_nothing(capsys):
-    with cli._episode_progress("eval", 3, quiet=True) as on_row:
+    with cli_base.episode_progress("eval", 3, quiet=True) as on_row:
         for episode in range(3):
             on_row({"scenario": "", "episode": episode, "category": "min", "placed": 1,
                     "objects": 2, "actions": 3, "wall_s": 1.0})  # fmt: skip
@@ -65,15 +66,15 @@ def test_every_long_command_takes_quiet(command):
 
 
 def test_quiet_work_progress_drops_every_line(capsys):
-    with cli._work_progress(quiet=True) as (log, progress):
+    with cli_base.work_progress(quiet=True) as (log, progress):
         log("training gs in runs/gs")
     assert progress is None and capsys.readouterr().out == ""
 
 
 def test_work_progress_off_a_terminal_is_the_plain_log(monkeypatch):
-    monkeypatch.setattr(cli.sys, "stdout", io.StringIO())  # not a terminal
-    with cli._work_progress(quiet=False) as (log, progress):
-        assert log is cli._log and progress is None
+    monkeypatch.setattr(cli_base.sys, "stdout", io.StringIO())  # not a terminal
+    with cli_base.work_progress(quiet=False) as (log, progress):
+        assert log is cli_base.log_line and progress is None
 
 
 class _Terminal(io.StringIO):
@@ -83,9 +84,9 @@ class _Terminal(io.StringIO):
 
 def test_work_progress_on_a_terminal_draws_a_bar_per_task(monkeypatch):
     screen = io.StringIO()
-    monkeypatch.setattr(cli.sys, "stdout", _Terminal())
-    monkeypatch.setattr(cli, "console", Console(file=screen, force_terminal=True, width=150))
-    with cli._work_progress(quiet=False) as (log, progress):
+    monkeypatch.setattr(cli_base.sys, "stdout", _Terminal())
+    monkeypatch.setattr(cli_base, "console", Console(file=screen, force_terminal=True, width=150))
+    with cli_base.work_progress(quiet=False) as (log, progress):
         log("training gs (method gs) in runs/gs")
         progress("train gs", 300, 600, "")  # a continued run: its pace counts from here
         progress("train gs", 301, 600, "success 0.500 grasp 0.250 (last 50)")
@@ -126,7 +127,7 @@ def test_compare_quiet_prints_the_table_and_the_folder_only(tmp_path):
 
 
 class _Trainer:
-    """Stands in for gsctl.training.Trainer: episodes with fixed running rates, no world."""
+    """Stands in for gsctl.train.training.Trainer: episodes with fixed running rates, no world."""
 
     def __init__(self, config, run_dir, resume=False, episodes=None):  # noqa: ANN001
         self.config, self.episode, self.log = config, 0, lambda line: None

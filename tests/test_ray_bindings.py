@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 import ray
 
-from gsctl.actors import ray_session
+from gsctl.core.cluster import ray_session
 
 pytestmark = [
     pytest.mark.slow,

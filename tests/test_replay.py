@@ -8,8 +8,8 @@ import pickle
 import numpy as np
 import pytest
 
-from gsctl.actions import GRASP, Action
 from gsctl.agents.replay import PrioritizedReplay, Transition, beta_at
+from gsctl.core.actions import GRASP, Action
 
 SIDE = 8
 

@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 import torch
 
-from gsctl import replay_files
-from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action
 from gsctl.agents.replay import PrioritizedReplay
-from gsctl.checkpoints import CheckpointError
-from gsctl.errors import GsctlError
-from gsctl.replay_files import (
+from gsctl.core.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action
+from gsctl.core.errors import GsctlError
+from gsctl.train import replay_files
+from gsctl.train.checkpoints import CheckpointError
+from gsctl.train.replay_files import (
     CHUNK_FOLDER,
     INDEX_NAME,
     LEGACY_NAME,

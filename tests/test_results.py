@@ -2,14 +2,8 @@
 
 import pytest
 
-from gsctl.checkpoints import CheckpointError, load_checkpoint
-from gsctl.results import (
-    CsvLog,
-    atomic_write_text,
-    atomic_write_with,
-    read_csv,
-    write_csv,
-)
+from gsctl.core.results import CsvLog, atomic_write_text, atomic_write_with, read_csv, write_csv
+from gsctl.train.checkpoints import CheckpointError, load_checkpoint
 
 
 def test_atomic_write_leaves_no_temporary_files(tmp_path):

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, Outcome
 from gsctl.agents.greedy import GreedyQPolicy
 from gsctl.agents.heuristic import HeuristicPolicy
 from gsctl.agents.policy import best_slide, greedy_action
@@ -16,8 +15,10 @@ from gsctl.agents.rules import (
     describe_rules,
     parse_rules,
 )
-from gsctl.config import Config, ConfigError, legacy_rules, lite, smoke
-from gsctl.rollout import EpisodeHook, run_episode
+from gsctl.core.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, Outcome
+from gsctl.core.config import Config, ConfigError, legacy_rules
+from gsctl.core.presets import lite, smoke
+from gsctl.loop.rollout import EpisodeHook, run_episode
 from gsctl.sim.env import GraspSlideEnv
 
 ROTATIONS, SIDE = 8, 24

@@ -16,8 +16,9 @@ import pybullet as p
 import pytest
 
 import gsctl
-from gsctl.config import DENSITIES, FINGER_THICKNESS_M, SimConfig, WorkspaceConfig, preset
-from gsctl.scenarios import (
+from gsctl.core.config import DENSITIES, FINGER_THICKNESS_M, SimConfig, WorkspaceConfig
+from gsctl.core.presets import preset
+from gsctl.scenes.scenarios import (
     Scenario,
     ScenarioError,
     complicated_scenarios,
@@ -184,7 +185,7 @@ def test_bad_file_is_refused_naming_file_and_object(tmp_path, case):
 
 def test_scenario_files_and_layouts_load_without_pybullet():
     # A fresh interpreter: this test process may have pybullet loaded already.
-    code = "import gsctl.scenarios, sys; print('pybullet' in sys.modules)"
+    code = "import gsctl.scenes.scenarios, sys; print('pybullet' in sys.modules)"
     result = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60
     )

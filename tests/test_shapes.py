@@ -8,7 +8,7 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from gsctl.config import WorkspaceConfig
+from gsctl.core.config import WorkspaceConfig
 from gsctl.sim.shapes import (
     DEFAULT_COLORS,
     HULL_MARGIN,

@@ -8,8 +8,8 @@ import pytest
 from typer.testing import CliRunner
 
 from gsctl.cli import app
-from gsctl.results import read_csv
-from gsctl.tensorboard_log import TB_FOLDER, TENSORBOARD_OFF, TensorBoardLog, open_tensorboard
+from gsctl.core.results import read_csv
+from gsctl.train.tensorboard_log import TB_FOLDER, TENSORBOARD_OFF, TensorBoardLog, open_tensorboard
 
 runner = CliRunner()
 
@@ -68,7 +68,7 @@ def test_the_log_writes_each_episodes_scalars(tmp_path):
 
 
 def test_without_tensorboard_there_is_no_log(tmp_path, monkeypatch):
-    monkeypatch.setattr("gsctl.tensorboard_log.tensorboard_available", lambda: False)
+    monkeypatch.setattr("gsctl.train.tensorboard_log.tensorboard_available", lambda: False)
     assert open_tensorboard(tmp_path) is None
     assert 'pip install -e ".[tb]"' in TENSORBOARD_OFF
 
@@ -98,7 +98,7 @@ def test_training_writes_scalars_beside_its_csvs(tmp_path):
 
 @pytest.mark.slow
 def test_training_without_tensorboard_says_so_once(tmp_path, monkeypatch):
-    monkeypatch.setattr("gsctl.tensorboard_log.tensorboard_available", lambda: False)
+    monkeypatch.setattr("gsctl.train.tensorboard_log.tensorboard_available", lambda: False)
     run = tmp_path / "run"
     args = ["train", "--preset", "smoke", "--episodes", "1", "--run-dir", str(run), "--quiet"]
     result = runner.invoke(app, args)

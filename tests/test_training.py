@@ -12,18 +12,14 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from gsctl.actions import OUTCOME_LABELS
-from gsctl.checkpoints import load_checkpoint, load_learned
 from gsctl.cli import app
-from gsctl.config import smoke
-from gsctl.results import read_csv
-from gsctl.rollout import episode_objects, training_reset_options
-from gsctl.training import (
-    EPISODE_COLUMNS,
-    STEP_COLUMNS,
-    deferred_interrupts,
-    epsilon_for,
-)
+from gsctl.core.actions import OUTCOME_LABELS
+from gsctl.core.presets import smoke
+from gsctl.core.results import read_csv
+from gsctl.loop.rollout import episode_objects, training_reset_options
+from gsctl.train.checkpoints import load_checkpoint, load_learned
+from gsctl.train.run_folder import EPISODE_COLUMNS, STEP_COLUMNS, deferred_interrupts
+from gsctl.train.training import epsilon_for
 
 runner = CliRunner()
 CONTRACT_STEP_COLUMNS = [
@@ -152,8 +148,8 @@ class _Killed(Exception):
 
 @pytest.mark.slow
 def test_a_resumed_run_trains_exactly_as_one_that_never_stopped(tmp_path, one_thread, monkeypatch):
-    from gsctl import training
-    from gsctl.training import Trainer
+    from gsctl.train import training
+    from gsctl.train.training import Trainer
 
     config = smoke().with_overrides(train={"episodes": 3, "seed": 3})
     straight, stopped = tmp_path / "straight", tmp_path / "stopped"
@@ -236,7 +232,7 @@ def test_sigkilled_run_resumes_without_gaps(tmp_path):
 def test_init_warm_starts_a_new_run_from_a_shipped_checkpoint(tmp_path):
     import torch
 
-    from gsctl.training import Trainer
+    from gsctl.train.training import Trainer
 
     first = tmp_path / "first"
     args = ["train", "--preset", "smoke", "--episodes", "1", "--run-dir", str(first), "--quiet"]

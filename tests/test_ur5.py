@@ -10,7 +10,7 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from gsctl.config import SimConfig, WorkspaceConfig
+from gsctl.core.config import SimConfig, WorkspaceConfig
 from gsctl.sim.cell import GRAVITY
 from gsctl.sim.gripper import FINGER_JOINTS
 from gsctl.sim.kinematics import DH, JOINT_LIMITS, JOINT_SPEEDS, PRACTICAL_LIMITS, fk, ik, nearest

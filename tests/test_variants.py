@@ -17,28 +17,22 @@ import torch
 from torch import nn
 from typer.testing import CliRunner
 
-import gsctl.compare as compare_module
-import gsctl.training as training_module
-from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action
+import gsctl.eval.variants as variants_module
+import gsctl.train.training as training_module
 from gsctl.agents.dqn import GSLearner, changing_slide, slide_gain_reward
 from gsctl.agents.factory import build_learner_for
 from gsctl.agents.replay import Transition
-from gsctl.checkpoints import load_checkpoint
 from gsctl.cli import app
-from gsctl.compare import (
-    DEMO_EPISODES,
-    REGISTRY,
-    VARIANTS,
-    match_runs,
-    plan_compare,
-    run_compare,
-    variant_config,
-)
-from gsctl.config import Config, ConfigError, RewardConfig, lite, smoke, training_config
+from gsctl.core.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action
+from gsctl.core.config import Config, ConfigError, RewardConfig
+from gsctl.core.presets import lite, smoke, training_config
+from gsctl.core.results import read_csv
+from gsctl.eval.compare import match_runs, plan_compare, run_compare
+from gsctl.eval.variants import DEMO_EPISODES, REGISTRY, VARIANTS, variant_config
 from gsctl.model.backbones import PretrainedError
 from gsctl.model.qnet import QNetwork
-from gsctl.results import read_csv
-from gsctl.training import Trainer, TrainingInterrupted
+from gsctl.train.checkpoints import load_checkpoint
+from gsctl.train.training import Trainer, TrainingInterrupted
 
 runner = CliRunner()
 CPU = torch.device("cpu")
@@ -281,7 +275,7 @@ def test_a_weights_file_that_does_not_fit_stops_the_plan(
         PretrainedError, match=r"resnet: trunk res_lite.*missing key 'conv1\.weight'"
     ):
         plan_compare(["gs", "resnet"], lite(), None, 0, tmp_path / "o", [], dense, print, dense)
-    with pytest.raises(compare_module.CompareError, match="--pretrained-resnet: file not found"):
+    with pytest.raises(variants_module.CompareError, match="--pretrained-resnet: file not found"):
         plan_compare(["resnet"], lite(), None, 0, tmp_path / "o", [], "", print, "nope.pt")
     assert not (tmp_path / "o").exists()
 

@@ -11,11 +11,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from gsctl.actions import GRASP, RIGHT_SLIDE, Action
 from gsctl.cli import app
-from gsctl.config import smoke
-from gsctl.recording import PANEL_SIDE
-from gsctl.visualize import (
+from gsctl.core.actions import GRASP, RIGHT_SLIDE, Action
+from gsctl.core.plots import (
     VIDEO_CODECS,
     VideoError,
     VideoRecorder,
@@ -25,6 +23,8 @@ from gsctl.visualize import (
     count_frames,
     video_codec,
 )
+from gsctl.core.presets import smoke
+from gsctl.eval.recording import PANEL_SIDE
 
 runner = CliRunner()
 

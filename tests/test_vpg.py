@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from gsctl.config import (
+from gsctl.core.config import (
     COMPLICATED,
     EVAL_DENSITIES,
     VPG_HARD,
@@ -20,11 +20,12 @@ from gsctl.config import (
     VPG_RANDOM,
     SimConfig,
     WorkspaceConfig,
-    preset,
 )
-from gsctl.errors import GsctlError
-from gsctl.evaluation import plan_evaluation
-from gsctl.scenarios import (
+from gsctl.core.errors import GsctlError
+from gsctl.core.presets import preset
+from gsctl.eval.evaluation import plan_evaluation
+from gsctl.scenes.mesh_geometry import MeshError, decomposition_path, load_mesh
+from gsctl.scenes.scenarios import (
     VPG_PALETTE,
     ScenarioError,
     load_scenario,
@@ -32,8 +33,7 @@ from gsctl.scenarios import (
     vpg_clutter,
     vpg_meshes,
 )
-from gsctl.sim.mesh_geometry import MeshError, decomposition_path, load_mesh
-from gsctl.sim.shape_geometry import (
+from gsctl.scenes.shape_geometry import (
     DENSITY_KG_M3,
     MESH,
     ObjectSpec,
@@ -41,7 +41,7 @@ from gsctl.sim.shape_geometry import (
     object_size,
     rotation_matrix,
 )
-from gsctl.vpg import (
+from gsctl.scenes.vpg import (
     REST_GAP_M,
     SHAPE_FRAMES,
     VpgImportError,
@@ -569,7 +569,7 @@ def test_vpg_random_reset_drops_thirty_blocks():
 @pytest.mark.slow
 def test_test_vpg_writes_the_evaluation_contract(tmp_path):
     from gsctl.cli import app
-    from gsctl.evaluation import EPISODE_COLUMNS, SUMMARY_COLUMNS
+    from gsctl.eval.evaluation import EPISODE_COLUMNS, SUMMARY_COLUMNS
 
     out = tmp_path / "run"
     result = CliRunner().invoke(
@@ -595,7 +595,7 @@ def test_the_importer_needs_neither_torch_nor_pybullet():
     import subprocess
     import sys
 
-    code = "import gsctl.vpg, sys; print('pybullet' in sys.modules, 'torch' in sys.modules)"
+    code = "import gsctl.scenes.vpg, sys; print('pybullet' in sys.modules, 'torch' in sys.modules)"
     result = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
     )

@@ -16,8 +16,8 @@ import math
 import cv2
 import numpy as np
 
-from gsctl.actions import GRASP
-from gsctl.config import (
+from gsctl.core.actions import GRASP
+from gsctl.core.config import (
     FINGER_THICKNESS_M,
     FINGER_WIDTH_M,
     GRIPPER_MAX_OPENING_M,

@@ -62,10 +62,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from gsctl.actions import GRASP, changed_area_m2
 from gsctl.agents.policy import Decision, Observation, epsilon_greedy
 from gsctl.agents.replay import PrioritizedReplay, Transition, beta_at
-from gsctl.config import Config, RewardConfig
+from gsctl.core.actions import GRASP, changed_area_m2
+from gsctl.core.config import Config, RewardConfig
 
 REPLAY_STREAM = 1
 """Stream id that separates the replay memory's random numbers from the run's other streams."""

@@ -6,7 +6,7 @@ import torch
 
 from gsctl.agents.dqn import GSLearner
 from gsctl.agents.supervised import SupervisedLearner
-from gsctl.config import Config, ConfigError
+from gsctl.core.config import Config, ConfigError
 from gsctl.model.qnet import QNetwork
 
 Learner = GSLearner | SupervisedLearner

@@ -13,11 +13,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, Outcome, slide_direction
 from gsctl.agents.clearance import FINGER_CLEARANCE_M
 from gsctl.agents.policy import Decision, Observation
 from gsctl.agents.rules import Rule, RuledPolicy
-from gsctl.config import (
+from gsctl.core.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, Outcome, slide_direction
+from gsctl.core.config import (
     ACTION_NAMES,
     FINGER_THICKNESS_M,
     FINGER_WIDTH_M,

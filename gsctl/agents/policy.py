@@ -26,8 +26,8 @@ from typing import Protocol
 
 import numpy as np
 
-from gsctl.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, Outcome
-from gsctl.config import ACTION_NAMES
+from gsctl.core.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, Outcome
+from gsctl.core.config import ACTION_NAMES
 
 Observation = Mapping[str, np.ndarray]
 """An observation: {"color": (H, W, 3) uint8, "height": (H, W) float32 metres}."""

@@ -21,7 +21,7 @@ Memory: heights are kept as float16 (0.03 mm resolution at 5 cm, far below a
 pixel's height noise) and handed back as float32. When a transition's state
 equals the previous transition's next state (consecutive steps of an episode),
 the stored arrays are shared, so a run keeps about one copy of each state, in
-memory and on disk alike (gsctl.replay_files stores each distinct state once per file).
+memory and on disk alike (gsctl.train.replay_files stores each distinct state once per file).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from gsctl.actions import Action
+from gsctl.core.actions import Action
 
 HEIGHT_STORAGE_DTYPE = np.float16
 """Dtype of the stored heightmaps (halves their memory; restored to float32 on read)."""
@@ -217,7 +217,7 @@ class PrioritizedReplay:
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue identically: items, priorities, position, RNG state,
         and `added`, the transitions ever added (which numbers each slot's item in the order
-        of addition, for gsctl.replay_files).
+        of addition, for gsctl.train.replay_files).
 
         Items are plain dicts: `color`, `next_color` (H, W, 3) uint8, `height`,
         `next_height` (H, W) float16 metres, `action` (kind, rotation, row, col), `reward`,

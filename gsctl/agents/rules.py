@@ -31,10 +31,10 @@ from typing import ClassVar
 
 import numpy as np
 
-from gsctl.actions import GRASP, Action, Outcome
 from gsctl.agents.clearance import mask_blocked_grasps, open_jaw_clearance
 from gsctl.agents.policy import Observation, best_slide, greedy_with_margin
-from gsctl.config import Config, ConfigError
+from gsctl.core.actions import GRASP, Action, Outcome
+from gsctl.core.config import Config, ConfigError
 
 PAPER = "paper"
 """The named rule set of the paper's plain Eq. 3: no rule at all."""

@@ -4,7 +4,7 @@ The same three FCNs x R rotations, read as affordance logits: sigmoid(Q) is the
 probability that the primitive succeeds at that pixel and rotation. The
 executed pixel is trained with binary cross-entropy on the logit toward a label:
     1 when a grasp placed the object in the basket, or a slide changed the scene,
-    and no object left the workspace (`gsctl.actions.succeeded`);
+    and no object left the workspace (`gsctl.core.actions.succeeded`);
     0 otherwise (a grasp whose object fell on the way counts as a failure).
 There is no bootstrapping: the label looks at this step only, so the baseline
 cannot value a slide by the grasp it enables except through its own label.
@@ -20,10 +20,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from gsctl.actions import GRASP
 from gsctl.agents.dqn import PixelwiseLearner
 from gsctl.agents.policy import Observation
 from gsctl.agents.replay import Transition
+from gsctl.core.actions import GRASP
 
 
 class SupervisedLearner(PixelwiseLearner):

@@ -24,8 +24,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.utils.checkpoint import checkpoint
 
-from gsctl.config import BACKBONES
-from gsctl.errors import GsctlError
+from gsctl.core.config import BACKBONES
+from gsctl.core.errors import GsctlError
 
 TRUNK_NAMES: tuple[str, ...] = BACKBONES
 """Names accepted by `build_trunk`."""

@@ -9,7 +9,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from gsctl.config import ModelConfig
+from gsctl.core.config import ModelConfig
 from gsctl.model.backbones import (
     apply_state_dict,
     build_trunk,

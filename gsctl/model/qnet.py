@@ -31,7 +31,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from gsctl.config import ACTION_NAMES, ModelConfig, rotation_yaw_rad
+from gsctl.core.config import ACTION_NAMES, ModelConfig, rotation_yaw_rad
 from gsctl.model.backbones import apply_state_dict, read_state_dict
 from gsctl.model.fcn import ActionFCN
 

@@ -1,5 +1,7 @@
-"""PyBullet work cell: UR5, gripper, belt, basket, shapes, sensors, planner, primitives, env.
+"""PyBullet work cell: UR5, gripper, belt, basket, shapes, sensors, planner, primitives, env,
+and the gymnasium wrapper of the env.
 
-Nothing here imports torch. `kinematics` (UR5 DH kinematics and IK) and `shape_geometry`
-(shape sizes, masses, footprints) are pure numpy and import no PyBullet either.
+Nothing here imports torch. `kinematics` (UR5 DH kinematics and IK) is pure numpy and imports
+no PyBullet either; the objects' geometry (shape sizes, masses, footprints, meshes) is
+gsctl.scenes'.
 """

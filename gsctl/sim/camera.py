@@ -37,7 +37,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from gsctl.config import SimConfig, WorkspaceConfig
+from gsctl.core.config import SimConfig, WorkspaceConfig
 from gsctl.sim.bullet import p
 
 RAY_BATCH = p.MAX_RAY_INTERSECTION_BATCH_SIZE - 1

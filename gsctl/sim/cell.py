@@ -28,7 +28,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from gsctl.config import SimConfig, WorkspaceConfig
+from gsctl.core.config import SimConfig, WorkspaceConfig
 from gsctl.sim.bullet import p
 from gsctl.sim.camera import HeightmapSensor
 from gsctl.sim.gripper import TOOL_LENGTH

@@ -12,7 +12,7 @@ actions for a clutter of N objects.
 
 Gymnasium: `import gsctl` registers this environment as `gsctl/GraspSlide-v0` (and one id
 per density); `gymnasium.make(id, preset=..., density=...)` builds it through
-`gsctl.gym_env.make_env` (docs/api.md).
+`gsctl.sim.gym_env.make_env` (docs/api.md).
 
 Determinism: every reset rebuilds the world after `resetSimulation`, the clutter comes from
 an rng seeded by the reset seed and so do the planner's queries; the same seed and the same
@@ -31,10 +31,17 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 
-from gsctl import scenarios
-from gsctl.actions import GRASP, Action, Outcome, pixel_to_xy, reward
-from gsctl.config import PACKED, SCENARIO_SETS, VPG_RANDOM, Config, ConfigError, rotation_yaw_rad
-from gsctl.errors import GsctlError
+from gsctl.core.actions import GRASP, Action, Outcome, pixel_to_xy, reward
+from gsctl.core.config import (
+    PACKED,
+    SCENARIO_SETS,
+    VPG_RANDOM,
+    Config,
+    ConfigError,
+    rotation_yaw_rad,
+)
+from gsctl.core.errors import GsctlError
+from gsctl.scenes import scenarios
 from gsctl.sim.cell import Cell
 from gsctl.sim.primitives import grasp, slide
 from gsctl.sim.shapes import ObjectSpec
@@ -66,7 +73,7 @@ class GraspSlideEnv(gym.Env):
         render_mode: None or "rgb_array" (gymnasium's convention; `render` works either way).
     """
 
-    # render_fps: the frame rate of gsctl's episode videos (gsctl.visualize.VIDEO_FPS).
+    # render_fps: the frame rate of gsctl's episode videos (gsctl.core.plots.VIDEO_FPS).
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
 
     def __init__(

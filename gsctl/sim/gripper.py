@@ -25,7 +25,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from gsctl.config import (
+from gsctl.core.config import (
     FINGER_THICKNESS_M,
     FINGER_TRAVEL_M,
     FINGER_WIDTH_M,

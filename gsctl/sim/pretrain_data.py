@@ -1,6 +1,6 @@
 """Rendered heightmaps of single objects, labelled, for pretraining the CPU trunks.
 
-`gsctl pretrain` (gsctl.pretrain) trains a trunk on these samples. Each sample is one of
+`gsctl pretrain` (gsctl.train.pretrain) trains a trunk on these samples. Each sample is one of
 the 10 built-in shapes dropped alone into the environment's own work cell (belt, rail,
 basket, robot at home) at a random place, yaw, drop height and colour, left to come to
 rest, and seen by the environment's own sensors (`Cell.observe`: ray-cast heights fused
@@ -32,10 +32,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gsctl.config import Config
-from gsctl.scenarios import CLUTTER_SATURATION, CLUTTER_VALUE
+from gsctl.core.config import Config
+from gsctl.scenes.scenarios import CLUTTER_SATURATION, CLUTTER_VALUE
+from gsctl.scenes.shape_geometry import SHAPE_NAMES, SHAPES, ObjectSpec
 from gsctl.sim.cell import Cell
-from gsctl.sim.shape_geometry import SHAPE_NAMES, SHAPES, ObjectSpec
 
 SPLITS: dict[str, int] = {"train": 0, "heldout": 1}
 """Split name -> the seed word that keeps its draws apart from the other split's."""

@@ -43,7 +43,7 @@ import math
 
 import numpy as np
 
-from gsctl.actions import (
+from gsctl.core.actions import (
     DESCENT_COLLISION,
     DROPPED,
     GRASP,

@@ -1,7 +1,7 @@
 """Scenario checks and pictures, settled in the environment's own work cell.
 
 A scenario file (docs/formats.md, "Scenario files") is first checked statically by
-`gsctl.scenarios.load_scenario`. `check_scenario` then builds the scene in a `Cell`, the
+`gsctl.scenes.scenarios.load_scenario`. `check_scenario` then builds the scene in a `Cell`, the
 world `GraspSlideEnv` runs (same gravity, floor, belt, rail, basket and robot at home, same
 time step and solver settings, all from SimConfig and WorkspaceConfig): it places the
 objects where the environment's reset places them (`Cell.place`), refuses two objects that
@@ -22,8 +22,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from gsctl.config import SimConfig, WorkspaceConfig
-from gsctl.scenario_files import Scenario, ScenarioError, load_scenario, object_label
+from gsctl.core.config import SimConfig, WorkspaceConfig
+from gsctl.scenes.scenario_files import Scenario, ScenarioError, load_scenario, object_label
 from gsctl.sim.bullet import p
 from gsctl.sim.cell import Cell
 from gsctl.sim.shapes import ObjectSpec

@@ -1,6 +1,6 @@
 """The 10 object shapes of docs/method.md, built as PyBullet bodies.
 
-Shapes, sizes and masses are `gsctl.sim.shape_geometry`'s (re-exported here); this
+Shapes, sizes and masses are `gsctl.scenes.shape_geometry`'s (re-exported here); this
 module turns them into bodies.
 
 Collision geometry:
@@ -10,7 +10,7 @@ Collision geometry:
     - half_cylinder, triangular_prism: convex hulls of vertices generated here.
       Bullet pads a convex hull by its collision margin, so the hull vertices
       are inset by that margin and the padded surface is the nominal one.
-    - mesh objects (gsctl.sim.mesh_geometry): the convex hull of the mesh, or, for a
+    - mesh objects (gsctl.scenes.mesh_geometry): the convex hull of the mesh, or, for a
       concave mesh, the convex parts of its stored decomposition (`<stem>_vhacd.obj`).
       A general hull cannot be inset exactly, so these bodies get a small collision
       margin (MESH_MARGIN, 0.1 mm) instead of Bullet's 1 mm: they rest on and touch
@@ -31,10 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gsctl.config import WorkspaceConfig
-from gsctl.sim.bullet import p
-from gsctl.sim.mesh_geometry import MeshError, decomposition_path, load_mesh
-from gsctl.sim.shape_geometry import (
+from gsctl.core.config import WorkspaceConfig
+from gsctl.scenes.mesh_geometry import MeshError, decomposition_path, load_mesh
+from gsctl.scenes.shape_geometry import (
     ARC_SEGMENTS,
     DEFAULT_COLORS,
     DENSITY_KG_M3,
@@ -54,6 +53,7 @@ from gsctl.sim.shape_geometry import (
     rotation_matrix,
     shape_parts,
 )
+from gsctl.sim.bullet import p
 
 __all__ = [
     "ARC_SEGMENTS",

@@ -13,7 +13,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from gsctl.config import SimConfig, WorkspaceConfig
+from gsctl.core.config import SimConfig, WorkspaceConfig
 from gsctl.sim.bullet import p
 from gsctl.sim.gripper import (
     FINGER_JOINTS,

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gsctl.config import SimConfig
+from gsctl.core.config import SimConfig
 from gsctl.sim.gripper import (
     cylinder_inertia,
     frame_link,

@@ -1,0 +1,1 @@
+"""The base layer: errors, configuration, actions, result files, plots, and this host."""

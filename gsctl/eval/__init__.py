@@ -1,0 +1,1 @@
+"""Evaluation: greedy episodes and their folders, paired differences, compare, videos."""

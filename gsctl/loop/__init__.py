@@ -1,0 +1,1 @@
+"""The one episode loop shared by training, evaluation and the benchmark."""

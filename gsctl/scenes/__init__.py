@@ -1,0 +1,1 @@
+"""Scenes: scenario files, clutter layouts, VPG's test cases and object geometry (no pybullet)."""

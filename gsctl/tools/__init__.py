@@ -1,0 +1,1 @@
+"""Tools over trained policies: the benchmark and the export."""

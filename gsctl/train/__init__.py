@@ -1,0 +1,1 @@
+"""Training: the trainer, its actors, checkpoints, replay files, pretraining and logs."""
