@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import gsctl
+from gsctl.agents.rules import parse_rules
 from gsctl.core.actions import Action
 from gsctl.core.errors import GsctlError
 from gsctl.train.checkpoints import DEFAULT_CHECKPOINT, CheckpointError
@@ -33,7 +34,7 @@ def shipped():
 
 def test_the_shipped_policy_acts_on_an_observation_of_its_size(shipped):
     n = shipped.config.workspace.pixels
-    assert shipped.checkpoint == DEFAULT_CHECKPOINT and shipped.rules == "gsctl"
+    assert shipped.checkpoint == DEFAULT_CHECKPOINT and shipped.rules == parse_rules("gsctl").spec
     obs = {"color": np.zeros((n, n, 3), np.uint8), "height": np.zeros((n, n), np.float32)}
     shipped.reset()
     action = shipped.act(obs)

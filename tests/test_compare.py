@@ -10,6 +10,7 @@ from pathlib import Path
 import cv2
 import pytest
 
+from gsctl.agents.rules import parse_rules
 from gsctl.core.presets import lite, paper, smoke
 from gsctl.core.results import read_csv, write_csv
 from gsctl.eval.compare import Learned, _check_existing, match_runs, run_compare, train_variants
@@ -274,8 +275,9 @@ def test_compare_writes_every_file(compared: tuple[Path, object, list[str]]) -> 
     assert not (out / "runs" / "heuristic").exists()
     # Every learned variant is evaluated with the compare's rules, the heuristic with those
     # of them that apply to it.
-    assert json.loads((out / "compare.json").read_text())["rules"] == "gsctl"
-    assert [r["rules"] for r in rows] == ["gsctl", "gsctl", "guard"]
+    gsctl_rules = parse_rules("gsctl").spec  # stored with every rule and value written out
+    assert json.loads((out / "compare.json").read_text())["rules"] == gsctl_rules
+    assert [r["rules"] for r in rows] == [gsctl_rules, gsctl_rules, "guard=0.02"]
     assert [c.header for c in table.columns] == ["variant", "min"]
     assert table.row_count == 3
     assert any("training gs" in line for line in lines)
@@ -361,7 +363,7 @@ def test_a_stopped_compare_keeps_the_evaluations_it_finished(
     kept = [(r["variant"], r["success_rate"]) for r in read_csv(out / "table.csv")]
     assert kept == [(r["variant"], r["success_rate"]) for r in read_csv(first / "table.csv")]
     run_json = json.loads((out / "eval" / "gs" / "run.json").read_text())
-    assert run_json["train_episodes"] == 1 and run_json["rules"] == "gsctl"
+    assert run_json["train_episodes"] == 1 and run_json["rules"] == parse_rules("gsctl").spec
     # Another budget of evaluation episodes is another evaluation.
     lines.clear()
     run_compare(["heuristic"], config, 1, 2, 0, out, [], "", 1, lines.append, categories=["min"])

@@ -243,8 +243,9 @@ def test_rules_default_to_the_checkpoints_and_reach_the_policy(tmp_path, write_c
     out = tmp_path / "out"
     result = _eval_scene(ckpt, scene, out, "--episodes", "1")
     assert result.exit_code == 0, result.output
-    assert json.loads((out / "run.json").read_text())["rules"] == "gsctl"
-    assert read_csv(out / "episodes.csv")[0]["rules"] == "gsctl"
+    stored = parse_rules("gsctl").spec  # every rule with its value
+    assert json.loads((out / "run.json").read_text())["rules"] == stored
+    assert read_csv(out / "episodes.csv")[0]["rules"] == stored
     names = [rule.name for rule in parse_rules("gsctl").build(config)]
     policy, hooks = build_policy(PolicySpec(kind="learned", config=config, checkpoint=str(ckpt)))
     assert [rule.name for rule in policy.rules] == names and hooks == []
@@ -252,7 +253,7 @@ def test_rules_default_to_the_checkpoints_and_reach_the_policy(tmp_path, write_c
     policy, _ = build_policy(PolicySpec(kind="learned", config=paper, checkpoint=str(ckpt)))
     assert policy.rules == []
     # The heuristic applies only the guard of a set, the random policy none; rows say so.
-    for kind, expected in (("heuristic", "guard"), ("random", "paper")):
+    for kind, expected in (("heuristic", "guard=0.02"), ("random", "paper")):
         assert policy_rules(PolicySpec(kind=kind, config=config)) == expected
     assert policy_rules(PolicySpec(kind="learned", config=config, learn=True)) == "paper"
 

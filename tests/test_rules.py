@@ -62,28 +62,58 @@ def miss(kind: int = GRASP, changed: bool = True) -> Outcome:
 
 # --------------------------------------------------------------------------- the spec
 
+GSCTL_SPEC = (
+    "guard=0.02,grasp-clearance,avoid-failed-grasps=0.02,slide-after-failed-grasps=3,"
+    "slide-margin=0.1"
+)
+
 
 def test_named_sets_and_their_canonical_names() -> None:
     assert parse_rules("paper") == RuleSet(()) and parse_rules("").spec == "paper"
     everything = parse_rules("gsctl")
     assert [name for name, _ in everything.items] == [rule.name for rule in REGISTRY]
-    assert everything.spec == "gsctl"
+    # Stored with every value written out; printed by its name.
+    assert everything.spec == GSCTL_SPEC and everything.name == "gsctl"
     # The same rules written out, in any order, are the named set.
     written = (
         "slide-margin=0.1,guard,avoid-failed-grasps,grasp-clearance,slide-after-failed-grasps=3"
     )
-    assert parse_rules(written).spec == "gsctl"
+    assert parse_rules(written) == everything and parse_rules(GSCTL_SPEC) == everything
 
 
 def test_values_replace_defaults_and_a_minus_drops_a_rule() -> None:
     rules = parse_rules("gsctl,slide-margin=0.25,-grasp-clearance")
     assert dict(rules.items)["slide-margin"] == 0.25 and "grasp-clearance" not in dict(rules.items)
-    # Canonical: registry order, values only where they are not the default.
-    assert rules.spec == ("guard,avoid-failed-grasps,slide-after-failed-grasps,slide-margin=0.25")
-    assert parse_rules(rules.spec) == rules
+    # Canonical: registry order, every value written out.
+    assert rules.spec == (
+        "guard=0.02,avoid-failed-grasps=0.02,slide-after-failed-grasps=3,slide-margin=0.25"
+    )
+    assert parse_rules(rules.spec) == rules and rules.name == rules.spec
     assert parse_rules("slide-after-failed-grasps=5,guard=0.03").spec == (
         "guard=0.03,slide-after-failed-grasps=5"
     )
+
+
+def test_a_rule_added_to_the_registry_leaves_the_shipped_sets_as_they_were(monkeypatch) -> None:
+    import gsctl.agents.rules as rules_module
+
+    class Extra(rules_module.Rule):
+        name = "extra-rule"
+        summary = "a rule added after a policy was shipped"
+        default = 0.5
+
+    before = parse_rules("gsctl")
+    monkeypatch.setattr(rules_module, "REGISTRY", (*rules_module.REGISTRY, Extra))
+    monkeypatch.setitem(rules_module._BY_NAME, "extra-rule", Extra)
+    # What gs-lite.pt stores ("gsctl", as 0.2.0 wrote it) and what 0.3.0 writes both mean
+    # the five rules at their values: the shipped policy is evaluated as it was measured.
+    for stored in ("gsctl", GSCTL_SPEC):
+        after = parse_rules(stored)
+        assert after == before and after.spec == GSCTL_SPEC
+        assert [rule.name for rule in after.build(small_grid())] == [
+            name for name, _ in before.items
+        ]
+    assert "extra-rule" in dict(parse_rules("gsctl,extra-rule").items)
 
 
 @pytest.mark.parametrize(
@@ -120,9 +150,9 @@ def test_configs_of_gsctl_0_1_get_the_equivalent_rules() -> None:
         "grasp_clearance": True,
         "avoid_failed_grasps": True,
     }
-    assert parse_rules(legacy_rules(shipped)).spec == "gsctl"
+    assert parse_rules(legacy_rules(shipped)).name == "gsctl"
     assert parse_rules(legacy_rules({"guard": False})).spec == "paper"
-    assert parse_rules(legacy_rules({})).spec == "guard"
+    assert parse_rules(legacy_rules({})).spec == "guard=0.02"
     data = lite().to_dict()
     data["eval"] = {"episodes": 5, **shipped}
     del data["eval"]["grasp_clearance"]
@@ -279,7 +309,7 @@ def test_the_heuristic_applies_only_the_guard() -> None:
     rng = np.random.default_rng(0)
     plain = HeuristicPolicy(config).act(obs, rng).action
     rules = parse_rules("gsctl")
-    assert rules.only_candidates().spec == "guard"
+    assert rules.only_candidates().spec == "guard=0.02"
     policy = HeuristicPolicy(config, rules.build(config, candidates=True))
     assert [rule.name for rule in policy.rules] == ["guard"]
     assert policy.act(obs, rng).action == plain

@@ -13,10 +13,12 @@ names them in. Every rule sees each executed action's outcome (`observe`) and fo
 the start of an episode (`reset`).
 
 A rule set is written as a spec string (`parse_rules`): comma-separated items, each a
-named set (`paper`: no rule, the paper's own Eq. 3; `gsctl`: every rule with the value
-chosen on validation scenes), a rule name with an optional `=value`, or `-name` to drop
-a rule named before. `RuleSet.spec` is the canonical form that CSV rows, run.json and
-checkpoints carry. docs/rules.md lists the rules and how each was chosen.
+named set (`paper`: no rule, the paper's own Eq. 3; `gsctl`: the five rules with the
+values chosen on validation scenes, written out in `NAMED_SETS`), a rule name with an
+optional `=value`, or `-name` to drop a rule named before. `RuleSet.spec` is the
+canonical form that CSV rows, run.json and checkpoints carry: every rule with its value,
+so a stored set never changes meaning. docs/rules.md lists the rules and how each was
+chosen.
 
 Adding a rule: one subclass of `Rule`, one entry in `REGISTRY`, one test.
 """
@@ -302,10 +304,18 @@ _BY_NAME: dict[str, type[Rule]] = {rule.name: rule for rule in REGISTRY}
 
 NAMED_SETS: dict[str, tuple[tuple[str, float | int | None], ...]] = {
     PAPER: (),
-    "gsctl": tuple((rule.name, rule.default) for rule in REGISTRY),
+    "gsctl": (
+        ("guard", 0.02),
+        ("grasp-clearance", None),
+        ("avoid-failed-grasps", 0.02),
+        ("slide-after-failed-grasps", 3),
+        ("slide-margin", 0.1),
+    ),
 }
-"""Named rule sets: the paper's Eq. 3, and every rule at the value chosen on validation
-scenes (docs/rules.md)."""
+"""Named rule sets: the paper's Eq. 3, and the five rules at the values chosen on
+validation scenes (docs/rules.md). Written out rather than derived from `REGISTRY`, so
+that a rule added later, or a default changed, leaves what `gsctl` means as it was: a
+policy shipped with `gsctl` is evaluated as it was measured."""
 
 
 def _format_value(value: float | int | None) -> str:
@@ -342,16 +352,24 @@ class RuleSet:
 
     @property
     def spec(self) -> str:
-        """The canonical spec: a named set's name when it is one, else the rules in order,
-        each with `=value` when it is not the default; `paper` when empty."""
+        """The canonical spec, what CSV rows, run.json and checkpoints store: every rule in
+        application order with its value written out (`guard=0.02,grasp-clearance,...`),
+        so that it means the same whatever defaults or named sets a later gsctl has;
+        `paper` when empty."""
+        if not self.items:
+            return PAPER
+        parts = []
+        for name, value in self.items:
+            parts.append(name if value is None else f"{name}={_format_value(value)}")
+        return ",".join(parts)
+
+    @property
+    def name(self) -> str:
+        """How tables print the set: a named set's name when it is one, else `spec`."""
         for set_name, items in NAMED_SETS.items():
             if items == self.items:
                 return set_name
-        parts = []
-        for name, value in self.items:
-            default = _BY_NAME[name].default
-            parts.append(name if value == default else f"{name}={_format_value(value)}")
-        return ",".join(parts)
+        return self.spec
 
     def build(self, config: Config, candidates: bool = False) -> list[Rule]:
         """Fresh rule objects for one policy (each holds its own episode memory).
@@ -411,7 +429,9 @@ def describe_rules() -> list[tuple[str, str, str]]:
     sets as (name, "", what they hold)."""
     rows = [(rule.name, _format_value(rule.default) or "-", rule.summary) for rule in REGISTRY]
     rows.append((PAPER, "", "no rule: the paper's Eq. 3, the argmax over all 3 x R maps"))
-    rows.append(("gsctl", "", "every rule above at its default (chosen on validation scenes)"))
+    rows.append(
+        ("gsctl", "", "the five rules above at their defaults (chosen on validation scenes)")
+    )
     return rows
 
 

@@ -12,7 +12,7 @@ from rich import box
 from rich.measure import Measurement
 from rich.table import Table
 
-from gsctl.agents.rules import describe_rules
+from gsctl.agents.rules import describe_rules, parse_rules
 from gsctl.cli.base import (
     AddressOption,
     CheckpointOption,
@@ -147,7 +147,7 @@ def _evaluate_and_print(
     reference: Mapping[str, tuple[float, float]] | None = None,
 ) -> None:
     summary = _evaluate(spec, jobs, categories, out, workers, title, recorder, address, quiet)
-    heading = f"{title} ({spec.kind}, rules {policy_rules(spec)})"
+    heading = f"{title} ({spec.kind}, rules {parse_rules(policy_rules(spec)).name})"
     console.print(_summary_table(heading, summary, console.width, reference))
     console.print(f"wrote {out / 'episodes.csv'} and {out / 'summary.csv'}")
 
@@ -343,7 +343,9 @@ def test_vpg(
         summary = _evaluate(
             spec, jobs, categories, folder, workers, "test-vpg", address=address, quiet=quiet
         )
-        heading = f"VPG's Tables I and II ({spec.kind}, rules {policy_rules(spec)})"
+        heading = (
+            f"VPG's Tables I and II ({spec.kind}, rules {parse_rules(policy_rules(spec)).name})"
+        )
         table = Table(title=heading, box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False)
         for name in TABLE_HEADERS:
             table.add_column(name, justify="right" if "%" in name else "left", no_wrap=True)

@@ -18,6 +18,8 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from gsctl.agents.rules import parse_rules
+from gsctl.core.config import ConfigError
 from gsctl.core.errors import GsctlError
 from gsctl.core.results import (
     CsvLog,
@@ -255,6 +257,12 @@ def stored_rows(
         info = read_run_json(out)
         rows = read_csv(Path(out) / "episodes.csv")
     except (GsctlError, OSError):
+        return None
+    # A folder of 0.2.0 names its rule set as then written (`gsctl`, `guard`): compared in
+    # the canonical form, the rules with their values.
+    try:
+        info = {**info, "rules": parse_rules(str(info.get("rules", ""))).spec}
+    except ConfigError:
         return None
     # The episodes and their seeds are compared with episodes.csv below, the rest here.
     wanted = {key: stamp[key] for key in ("policy", "checkpoint", "rules", "feed")}
