@@ -71,6 +71,11 @@ class Case:
 CASES: tuple[Case, ...] = (
     Case("frobnicate", "error: gsctl: No such command 'frobnicate'. (see gsctl --help)"),
     Case(
+        "train --threads 0 --run-dir DIR/o",
+        "error: gsctl train: Invalid value for '--threads': Input should be greater than or "
+        "equal to 1 (see gsctl train --help)",
+    ),
+    Case(
         "eval --density huge --out DIR/o",
         "error: gsctl eval: Invalid value for '--density': Value error, 'huge' is not one of "
         "'min', 'medium', 'max', 'complicated', 'packed', 'vpg-hard', 'vpg-random'. (see "
@@ -78,13 +83,12 @@ CASES: tuple[Case, ...] = (
     ),
     Case(
         "train --episodes 0 --run-dir DIR/o",
-        "error: gsctl train: Invalid value for '--episodes': Input should be greater than or "
-        "equal to 1 (see gsctl train --help)",
+        "error: --episodes: expected at least 1, got '0'",
     ),
     Case(
         "train --preset smoke --backbone vgg --run-dir DIR/o",
-        "error: --backbone: unknown backbone 'vgg'; expected one of densenet121, resnet101, "
-        "dense_lite, res_lite",
+        "error: --backbone: expected one of densenet121, resnet101, dense_lite, res_lite, "
+        "got 'vgg'",
     ),
     Case(
         "train --preset smoke --pretrained DIR/nothing.pth --run-dir DIR/o",

@@ -241,7 +241,7 @@ def test_rules_lists_every_rule_and_the_named_sets():
 @pytest.mark.parametrize("command", ["train --preset smoke", "eval", "test-clutter", "compare gs"])
 def test_an_unknown_feed_is_one_line(command, tmp_path):
     result = runner.invoke(app, [*command.split(), "--feed", "conveyor"])
-    _one_line_error(result, "--feed", "'conveyor'", "drop or belt")
+    _one_line_error(result, "--feed", "'conveyor'", "drop, belt")
 
 
 @pytest.mark.slow
@@ -327,3 +327,41 @@ def test_test_clutters_table_puts_the_papers_figures_beside_each_category(monkey
     ):
         (row,) = [r for r in text.splitlines() if r.strip().startswith(line)]
         assert row.rstrip().endswith(cell)
+
+
+def test_every_train_option_is_a_configuration_field_or_about_the_run():
+    import inspect
+    import typing
+    from dataclasses import fields
+
+    from gsctl.cli.train import FLAGS, train
+    from gsctl.core.config import Config
+    from gsctl.core.settings import field_doc
+
+    about_the_run = {"preset_name", "run_dir", "resume", "quiet", "threads", "address", "settings"}
+    parameters = set(inspect.signature(train).parameters)
+    assert parameters == set(FLAGS) | about_the_run
+    signature = inspect.signature(train, eval_str=True)
+    for parameter, (keys, _) in FLAGS.items():
+        for key in keys:
+            section, name = key.split(".")
+            assert name in {f.name for f in fields(getattr(Config(), section))}, key
+        (option,) = typing.get_args(signature.parameters[parameter].annotation)[1:]
+        assert field_doc(keys[0]) in option.help and f"({keys[0]})" in option.help
+
+
+@pytest.mark.parametrize(
+    "args, needles",
+    [
+        (["--lr", "-1"], ["--lr:", "above 0"]),
+        (["--objects", "10", "--objects-max", "5"], ["--objects-max:", "--objects (10)"]),
+        (["--feed", "air"], ["--feed:", "drop, belt"]),
+        (["--episodes", "0"], ["--episodes:", "at least 1"]),
+    ],
+)
+def test_a_train_option_is_checked_as_its_field_and_named_as_typed(tmp_path, args, needles):
+    result = runner.invoke(
+        app, ["train", "--preset", "smoke", *args, "--run-dir", str(tmp_path / "r")]
+    )
+    _one_line_error(result, *needles)
+    assert not (tmp_path / "r").exists()

@@ -155,21 +155,26 @@ def test_one_primitive_alone_gives_the_full_passes_maps() -> None:
 
 
 def test_slide_gain_is_only_for_gs_with_slide_rewards() -> None:
+    gain = ("train.slide_gain=true", "--slide-gain")
     with pytest.raises(ConfigError, match="--slide-gain"):
-        training_config("smoke", method="baseline", slide_gain=True)
-    with pytest.raises(ConfigError, match="--slide-gain"):
-        training_config("smoke", slide_rewards=False, slide_gain=True)
+        training_config("smoke", [("train.method=baseline", "--method"), gain])
+    with pytest.raises(ConfigError, match="--slide-gain.*--no-slide-rewards"):
+        training_config("smoke", [("train.slide_rewards=false", "--no-slide-rewards"), gain])
+    with pytest.raises(ConfigError, match=r"--set train.slide_gain"):
+        training_config("smoke", ["train.slide_gain=true", "train.slide_rewards=false"])
     baseline = smoke().with_overrides(train={"method": "baseline", "slide_gain": True})
     with pytest.raises(ConfigError, match="slide_gain"):
         build_learner_for(baseline, QNetwork(baseline.model, 32), CPU)
-    config = training_config("smoke", slide_gain=True, demo_episodes=5, demo_updates=7)
+    config = training_config(
+        "smoke", [gain, "train.demo_episodes=5", ("train.demo_updates=7", "--demo-updates")]
+    )
     assert (config.train.slide_gain, config.train.demo_episodes, config.train.demo_updates) == (
         True,
         5,
         7,
     )
-    with pytest.raises(ConfigError, match="--demo-episodes"):
-        training_config("smoke", demo_episodes=-1)
+    with pytest.raises(ConfigError, match="--demo-episodes: expected at least 0"):
+        training_config("smoke", [("train.demo_episodes=-1", "--demo-episodes")])
 
 
 # --- the compare's variants and plan ------------------------------------------------------------

@@ -6,8 +6,9 @@ from __future__ import annotations
 import signal
 import sys
 from contextlib import nullcontext
+from enum import Enum
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import torch
 import typer
@@ -15,9 +16,6 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from gsctl.cli.base import (
     AddressOption,
-    DeviceOption,
-    FeedOption,
-    GuiOption,
     Method,
     PresetName,
     SetOption,
@@ -33,14 +31,67 @@ from gsctl.cli.base import (
     user_errors,
 )
 from gsctl.core.cluster import ray_session
-from gsctl.core.config import BACKBONES
 from gsctl.core.hosts import usable_cpus
 from gsctl.core.presets import training_config
-from gsctl.core.settings import with_settings
+from gsctl.core.settings import Setting, field_doc
 from gsctl.eval.evaluation import clock
 from gsctl.train.run_folder import TrainingError, default_run_dir, stored_actors, stored_preset
 from gsctl.train.tensorboard_log import TENSORBOARD_OFF, open_tensorboard
 from gsctl.train.training import EpisodeReport, Trainer, TrainingInterrupted
+
+FLAGS: dict[str, tuple[tuple[str, ...], bool]] = {
+    "method": (("train.method",), False),
+    "backbone": (("model.backbone",), False),
+    "episodes": (("train.episodes", "train.epsilon_decay_episodes"), False),
+    "objects": (("train.objects",), False),
+    "objects_max": (("train.objects_max",), False),
+    "packed_fraction": (("train.packed_fraction",), False),
+    "seed": (("train.seed",), False),
+    "lr": (("train.lr",), False),
+    "no_slide_rewards": (("train.slide_rewards",), True),
+    "no_depth": (("model.depth",), True),
+    "slide_gain": (("train.slide_gain",), False),
+    "demo_episodes": (("train.demo_episodes",), False),
+    "demo_updates": (("train.demo_updates",), False),
+    "pretrained": (("train.pretrained",), False),
+    "double_q": (("train.double_q",), False),
+    "device": (("train.device",), False),
+    "init": (("train.init",), False),
+    "gui": (("sim.gui",), False),
+    "actors": (("train.actors",), False),
+    "updates_per_step": (("train.updates_per_step",), False),
+    "no_actor_bootstrap": (("train.actor_bootstrap",), True),
+    "feed": (("sim.feed",), False),
+}
+"""`gsctl train`'s options that are other names for configuration fields: parameter ->
+(the fields it sets, whether a given flag sets them false). Each is a setting like
+`--set`, checked by the field's own rules, and its help is the field's docstring."""
+
+
+def flag(parameter: str, *decls: str, note: str = "", **kwargs: Any) -> Any:
+    """The typer option of a FLAGS parameter: help from its field's docstring (and `note`)."""
+    keys, negate = FLAGS[parameter]
+    text = field_doc(keys[0])
+    prefix = f"Sets {keys[0]} to false. " if negate else ""
+    help_text = f"{prefix}{text} ({keys[0]}){note}"
+    return typer.Option(*decls, help=help_text, **kwargs)
+
+
+def flag_settings(values: dict[str, Any]) -> list[Setting]:
+    """The settings of the FLAGS options a command line gave (None: not given), each with
+    the option's name for errors."""
+    settings: list[Setting] = []
+    for parameter, (keys, negate) in FLAGS.items():
+        value = values[parameter]
+        if value is None or (negate and not value) or (value is False):
+            continue
+        if negate:
+            value = False
+        option = "--" + parameter.replace("_", "-")
+        text = value.value if isinstance(value, Enum) else value
+        text = str(text).lower() if isinstance(text, bool) else str(text)
+        settings += [(f"{key}={text}", option) for key in keys]
+    return settings
 
 
 @app.command()
@@ -49,105 +100,44 @@ def train(
         PresetName | None,
         typer.Option("--preset", help="Configuration preset (lite; with --resume the run's own)."),
     ] = None,
-    method: Annotated[
-        Method, typer.Option(help="gs: deep Q-learning; baseline: binary classification.")
-    ] = Method.gs,
-    backbone: Annotated[
-        str | None,
-        typer.Option(help="Trunk: " + ", ".join(BACKBONES) + " (preset's)."),
-    ] = None,
+    method: Annotated[Method | None, flag("method")] = None,
+    backbone: Annotated[str | None, flag("backbone")] = None,
     episodes: Annotated[
-        int | None, typer.Option(min=1, help="Training episodes (preset's default).")
+        int | None, flag("episodes", note="; also the epsilon decay's episodes")
     ] = None,
-    objects: Annotated[
-        int | None, typer.Option(min=1, help="Objects per training clutter.")
-    ] = None,
-    objects_max: Annotated[
-        int | None,
-        typer.Option(
-            min=1, help="Draw each clutter's object count from --objects..this (mixed densities)."
-        ),
-    ] = None,
-    packed_fraction: Annotated[
-        float | None,
-        typer.Option(
-            help="Share of episodes, 0 to 1, that start from a packed grid instead of clutter."
-        ),
-    ] = None,
-    seed: Annotated[int, typer.Option(help="Seed of the whole run.")] = 0,
-    lr: Annotated[float | None, typer.Option(help="SGD learning rate, above 0 (preset's).")] = None,
-    no_slide_rewards: Annotated[
-        bool, typer.Option("--no-slide-rewards", help="Slides earn 0 (ablation).")
-    ] = False,
-    no_depth: Annotated[
-        bool, typer.Option("--no-depth", help="RGB trunk only, no DDD trunk (ablation).")
-    ] = False,
-    slide_gain: Annotated[
-        bool,
-        typer.Option(
-            "--slide-gain",
-            help="A changing slide earns the rise of the network's best grasp value, "
-            "clipped to [0, 0.5], instead of 0.5 (the gs-gain variant).",
-        ),
-    ] = False,
-    demo_episodes: Annotated[
-        int,
-        typer.Option(
-            min=0,
-            help="Heuristic episodes put in the replay memory before training (gs-demo: 20).",
-        ),
-    ] = 0,
-    demo_updates: Annotated[
-        int | None,
-        typer.Option(min=0, help="Updates on those demonstrations before training (1000)."),
-    ] = None,
-    pretrained: Annotated[
-        Path | None,
-        typer.Option(help="Trunk state dict for every trunk: ImageNet, or `gsctl pretrain`'s."),
-    ] = None,
-    double_q: Annotated[
-        bool, typer.Option("--double-q", help="Target network for the bootstrap term.")
-    ] = False,
-    device: DeviceOption = "auto",
+    objects: Annotated[int | None, flag("objects")] = None,
+    objects_max: Annotated[int | None, flag("objects_max")] = None,
+    packed_fraction: Annotated[float | None, flag("packed_fraction")] = None,
+    seed: Annotated[int | None, flag("seed")] = None,
+    lr: Annotated[float | None, flag("lr")] = None,
+    no_slide_rewards: Annotated[bool, flag("no_slide_rewards", "--no-slide-rewards")] = False,
+    no_depth: Annotated[bool, flag("no_depth", "--no-depth")] = False,
+    slide_gain: Annotated[bool, flag("slide_gain", "--slide-gain")] = False,
+    demo_episodes: Annotated[int | None, flag("demo_episodes")] = None,
+    demo_updates: Annotated[int | None, flag("demo_updates")] = None,
+    pretrained: Annotated[Path | None, flag("pretrained")] = None,
+    double_q: Annotated[bool, flag("double_q", "--double-q")] = False,
+    device: Annotated[str | None, flag("device")] = None,
     run_dir: Annotated[
         Path | None, typer.Option(help="Run folder (default runs/<method>-<preset>-<seed>-<time>).")
     ] = None,
     resume: Annotated[
         bool, typer.Option("--resume", help="Continue the run in --run-dir from its checkpoint.")
     ] = False,
-    init: Annotated[
-        Path | None,
-        typer.Option(
-            help="Warm start a new run from this checkpoint's weights and episode counter."
-        ),
-    ] = None,
+    init: Annotated[Path | None, flag("init")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="One log line per episode.")] = False,
-    gui: GuiOption = False,
+    gui: Annotated[bool, flag("gui", "--gui")] = False,
     threads: Annotated[
         int | None,
         typer.Option(min=1, help="CPU threads for torch (1 when other jobs share the cores)."),
     ] = None,
     actors: Annotated[
-        int | None,
-        typer.Option(
-            min=0,
-            help="Ray actors that play episodes while this process learns (0: the sequential "
-            "loop, reproducible bit for bit; default 0, with --resume the run's own).",
-        ),
+        int | None, flag("actors", note="; with --resume the run's own unless given")
     ] = None,
-    updates_per_step: Annotated[
-        int, typer.Option(min=1, help="Learner updates per collected transition.")
-    ] = 1,
-    no_actor_bootstrap: Annotated[
-        bool,
-        typer.Option(
-            "--no-actor-bootstrap",
-            help="With actors, evaluate every target's next state on the learner's current "
-            "weights (as the paper) instead of taking max Q(s') from the actor's decision.",
-        ),
-    ] = False,
+    updates_per_step: Annotated[int | None, flag("updates_per_step")] = None,
+    no_actor_bootstrap: Annotated[bool, flag("no_actor_bootstrap", "--no-actor-bootstrap")] = False,
     address: AddressOption = None,
-    feed: FeedOption = None,
+    feed: Annotated[str | None, flag("feed")] = None,
     settings: SetOption = None,
 ) -> None:
     """Train G&S (or the supervised baseline) in the simulated work cell."""
@@ -165,36 +155,12 @@ def train(
             name = preset_name.value
         else:
             name = (stored_preset(run_dir) if resume and run_dir else None) or "lite"
-        config = training_config(
-            name,
-            method=method.value,
-            seed=seed,
-            device=device,
-            backbone=backbone,
-            episodes=episodes,
-            objects=objects,
-            objects_max=objects_max,
-            packed_fraction=packed_fraction,
-            lr=lr,
-            slide_rewards=not no_slide_rewards,
-            slide_gain=slide_gain,
-            demo_episodes=demo_episodes,
-            demo_updates=demo_updates,
-            depth=not no_depth,
-            pretrained=str(pretrained) if pretrained is not None else "",
-            double_q=double_q,
-            init=str(init) if init is not None else "",
-            gui=gui,
-            actors=actors or 0,
-            updates_per_step=updates_per_step,
-            actor_bootstrap=not no_actor_bootstrap,
-            feed=feed,
-        )
         if settings and resume:
             raise TrainingError(
                 "--set changes a run's configuration; it cannot be combined with --resume"
             )
-        config = with_settings(config, settings or [])
+        given = flag_settings(dict(locals()))
+        config = training_config(name, [*given, *(settings or [])])
         folder = run_dir or default_run_dir(config)
         # With actors, Ray is reached before anything is written to the run folder.
         parallel = bool(actors) or (resume and actors is None and stored_actors(folder) > 0)

@@ -14,19 +14,18 @@ Presets:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import replace
-from pathlib import Path
-from typing import Any
 
 from gsctl.core.config import (
     BACKBONES,
     FEEDS,
-    METHODS,
     PRESETS,
     Config,
     ConfigError,
     SimConfig,
 )
+from gsctl.core.settings import Setting, check_training, option_names, with_settings
 
 
 def paper() -> Config:
@@ -126,7 +125,7 @@ def with_feed(config: Config, feed: str | None) -> Config:
     if feed is None:
         return config
     if feed not in FEEDS:
-        raise ConfigError(f"--feed: unknown feed {feed!r}; expected {' or '.join(FEEDS)}")
+        raise ConfigError(f"--feed: expected one of {', '.join(FEEDS)}, got {feed!r}")
     return config.with_overrides(sim={"feed": feed})
 
 
@@ -139,104 +138,20 @@ def checked_backbone(name: str) -> str:
     return name
 
 
-def training_config(
-    preset_name: str,
-    *,
-    method: str = "gs",
-    seed: int = 0,
-    device: str = "auto",
-    backbone: str | None = None,
-    episodes: int | None = None,
-    objects: int | None = None,
-    objects_max: int | None = None,
-    packed_fraction: float | None = None,
-    lr: float | None = None,
-    slide_rewards: bool = True,
-    slide_gain: bool = False,
-    demo_episodes: int = 0,
-    demo_updates: int | None = None,
-    depth: bool = True,
-    pretrained: str = "",
-    double_q: bool = False,
-    init: str = "",
-    gui: bool = False,
-    actors: int = 0,
-    updates_per_step: int = 1,
-    actor_bootstrap: bool = True,
-    feed: str | None = None,
-) -> Config:
-    """The configuration `gsctl train` runs: the preset with the command's options.
+def training_config(preset_name: str, settings: Sequence[Setting] = ()) -> Config:
+    """The configuration `gsctl train` runs: the preset with the command's settings.
 
-    An option left at None keeps the preset's value; `episodes` also sets the epsilon
-    decay to the whole run.
+    Args:
+        preset_name: one of PRESETS.
+        settings: `section.field=value` texts, or (text, option) pairs for those that
+            came from the command's own options (`("train.lr=0.01", "--lr")`), applied in
+            order (gsctl.core.settings).
 
     Raises:
-        ConfigError: a value outside its range, named by its option.
+        ConfigError: an unknown preset, a setting that does not parse or is out of its
+            range, or fields that do not go together (`check_training`); the message
+            names the option or the `--set` key.
     """
-    config = preset(preset_name)
-    if method not in METHODS:
-        raise ConfigError(f"--method: unknown method {method!r}; expected {' or '.join(METHODS)}")
-    if actors < 0:
-        raise ConfigError(f"--actors: expected 0 (sequential) or more, got {actors}")
-    if updates_per_step < 1:
-        raise ConfigError(f"--updates-per-step: expected at least 1, got {updates_per_step}")
-    train: dict[str, Any] = {
-        "method": method,
-        "seed": seed,
-        "device": device,
-        "actors": actors,
-        "updates_per_step": updates_per_step,
-        "actor_bootstrap": actor_bootstrap,
-    }
-    model: dict[str, Any] = {}
-    if episodes is not None:
-        train["episodes"] = episodes
-        train["epsilon_decay_episodes"] = episodes
-    if objects is not None:
-        train["objects"] = objects
-    if objects_max is not None:
-        low = objects if objects is not None else config.train.objects
-        if objects_max < low:
-            raise ConfigError(
-                f"--objects-max: expected at least --objects ({low}), got {objects_max}"
-            )
-        train["objects_max"] = objects_max
-    if packed_fraction is not None:
-        if not 0.0 <= packed_fraction <= 1.0:
-            raise ConfigError(f"--packed-fraction: expected 0 to 1, got {packed_fraction}")
-        train["packed_fraction"] = packed_fraction
-    if lr is not None:
-        if not lr > 0:
-            raise ConfigError(f"--lr: expected a learning rate above 0, got {lr}")
-        train["lr"] = lr
-    if not slide_rewards:
-        train["slide_rewards"] = False
-    if slide_gain:
-        if method != "gs" or not slide_rewards:
-            raise ConfigError(
-                "--slide-gain: a reward of G&S's changing slides (not with --method baseline "
-                "or --no-slide-rewards)"
-            )
-        train["slide_gain"] = True
-    if demo_episodes < 0:
-        raise ConfigError(f"--demo-episodes: expected 0 (none) or more, got {demo_episodes}")
-    if demo_episodes:
-        train["demo_episodes"] = demo_episodes
-    if demo_updates is not None:
-        if demo_updates < 0:
-            raise ConfigError(f"--demo-updates: expected 0 or more, got {demo_updates}")
-        train["demo_updates"] = demo_updates
-    if double_q:
-        train["double_q"] = True
-    if pretrained:
-        if not Path(pretrained).is_file():
-            raise ConfigError(f"--pretrained: file not found: {pretrained}")
-        train["pretrained"] = pretrained
-    if init:
-        train["init"] = init
-    if backbone is not None:
-        model["backbone"] = checked_backbone(backbone)
-    if not depth:
-        model["depth"] = False
-    config = with_feed(config.with_overrides(train=train, model=model), feed)
-    return config.with_overrides(sim={"gui": True}) if gui else config
+    config = with_settings(preset(preset_name), settings)
+    check_training(config, option_names(settings))
+    return config
