@@ -3,7 +3,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import functools
+import inspect
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -109,26 +112,120 @@ def _summary_rows(
     return table
 
 
+@dataclass(frozen=True)
+class EvaluationOptions:
+    """The options `eval`, `test-clutter` and `test-vpg` share, declared once
+    (`evaluation_command`)."""
+
+    checkpoint: Path | None
+    """The learned policy's checkpoint (None: the shipped one)."""
+    seed: int
+    """Evaluation seed."""
+    out: Path | None
+    """Output folder (None: results/<command>-<policy>-<time>)."""
+    policy: PolicyName
+    """Policy to evaluate."""
+    preset_name: PresetName
+    """Preset of the heuristic and random policies."""
+    workers: int | None
+    """Parallel episode processes (None: the usable CPUs)."""
+    learn: bool
+    """Test-time learning."""
+    rules: str | None
+    """Evaluation rules (None: the checkpoint's, else the preset's)."""
+    device: str
+    """Torch device of a learned policy."""
+    address: str | None
+    """Ray cluster of the workers (None: a local instance)."""
+    feed: str | None
+    """How objects enter (None: the checkpoint's or the preset's)."""
+    quiet: bool
+    """No progress output."""
+    settings: list[str] | None
+    """`--set section.field=value` overrides."""
+
+    def spec(self, gui: bool = False) -> PolicySpec:
+        """The policy these options ask for."""
+        return policy_spec(
+            self.policy.value,
+            self.checkpoint,
+            self.preset_name.value,
+            self.device,
+            self.rules,
+            self.learn,
+            gui,
+            self.feed,
+            self.settings or [],
+        )
+
+    def folder(self, command: str) -> Path:
+        """The output folder: --out, else results/<command>-<policy>-<time>."""
+        return self.out or Path("results") / f"{command}-{self.policy.value}-{stamp()}"
+
+
+def _shared_parameters() -> list[inspect.Parameter]:
+    """The typer parameters of EvaluationOptions' fields, in their order."""
+    declared: dict[str, tuple[Any, Any]] = {
+        "checkpoint": (CheckpointOption, None),
+        "seed": (SeedOption, 1000),
+        "out": (OutOption, None),
+        "policy": (PolicyOption, PolicyName.learned),
+        "preset_name": (PresetOption, PresetName.lite),
+        "workers": (WorkersOption, None),
+        "learn": (LearnOption, False),
+        "rules": (RulesOption, None),
+        "device": (DeviceOption, "auto"),
+        "address": (AddressOption, None),
+        "feed": (FeedOption, None),
+        "quiet": (QuietOption, False),
+        "settings": (SetOption, None),
+    }
+    assert list(declared) == [f.name for f in fields(EvaluationOptions)]
+    return [
+        inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=kind)
+        for name, (kind, default) in declared.items()
+    ]
+
+
+def evaluation_command(command: Callable[..., None]) -> Callable[..., None]:
+    """An evaluation command with the shared options added: `command(options, **own)`
+    receives them as one EvaluationOptions, after its own options in the help."""
+    own = [p for p in inspect.signature(command, eval_str=True).parameters.values()]
+    own = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in own if p.name != "options"]
+    shared = _shared_parameters()
+    names = [p.name for p in shared]
+
+    @functools.wraps(command)
+    def run(**values: Any) -> None:
+        options = EvaluationOptions(**{name: values.pop(name) for name in names})
+        command(options, **values)
+
+    parameters = [*own, *shared]
+    run.__signature__ = inspect.Signature(parameters)  # type: ignore[attr-defined]
+    run.__annotations__ = {p.name: p.annotation for p in parameters}
+    return run
+
+
 def _evaluate(
     spec: PolicySpec,
     jobs: list[Any],
     categories: list[str],
     out: Path,
-    workers: int | None,
+    options: EvaluationOptions,
     title: str,
     recorder: EpisodeRecorder | None = None,
-    address: str | None = None,
-    quiet: bool = False,
 ) -> list[dict[str, Any]]:
     """Run the evaluation with progress (default workers: the usable CPUs); its summary."""
+    workers = options.workers
     if recorder is not None:
         workers = 1  # pictures and videos are taken in this process
     elif workers is None:
         workers = usable_cpus()
-    with episode_progress(title, len(jobs), quiet) as on_row:
+    with episode_progress(title, len(jobs), options.quiet) as on_row:
         summary = run_evaluation(
-            spec, jobs, categories, out, command_line(), workers, recorder, on_row, address
-        )
+            spec, jobs, categories, out, command_line(), workers, recorder, on_row,
+            options.address,
+        )  # fmt: skip
     if recorder is not None:
         recorder.close()
     return summary
@@ -139,22 +236,21 @@ def _evaluate_and_print(
     jobs: list[Any],
     categories: list[str],
     out: Path,
-    workers: int | None,
+    options: EvaluationOptions,
     title: str,
     recorder: EpisodeRecorder | None = None,
-    address: str | None = None,
-    quiet: bool = False,
     reference: Mapping[str, tuple[float, float]] | None = None,
 ) -> None:
-    summary = _evaluate(spec, jobs, categories, out, workers, title, recorder, address, quiet)
+    summary = _evaluate(spec, jobs, categories, out, options, title, recorder)
     heading = f"{title} ({spec.kind}, rules {parse_rules(policy_rules(spec)).name})"
     console.print(_summary_table(heading, summary, console.width, reference))
     console.print(f"wrote {out / 'episodes.csv'} and {out / 'summary.csv'}")
 
 
 @app.command("eval")
+@evaluation_command
 def eval_command(
-    checkpoint: CheckpointOption = None,
+    options: EvaluationOptions,
     density: Annotated[
         list[Density] | None, typer.Option(help="Clutter density (repeatable).")
     ] = None,
@@ -164,10 +260,6 @@ def eval_command(
     episodes: Annotated[
         int, typer.Option(min=1, help="Episodes per density (per file for scenarios and vpg-hard).")
     ] = 10,
-    seed: SeedOption = 1000,
-    out: OutOption = None,
-    policy: PolicyOption = PolicyName.learned,
-    preset_name: PresetOption = PresetName.lite,
     record: Annotated[
         Path | None,
         typer.Option(
@@ -178,90 +270,40 @@ def eval_command(
     heatmaps: Annotated[
         Path | None, typer.Option(help="Folder for one Q-map PNG per decision (first episode).")
     ] = None,
-    workers: WorkersOption = None,
-    learn: LearnOption = False,
-    rules: RulesOption = None,
-    device: DeviceOption = "auto",
     gui: GuiOption = False,
-    address: AddressOption = None,
-    feed: FeedOption = None,
-    quiet: QuietOption = False,
-    settings: SetOption = None,
 ) -> None:
     """Evaluate a policy greedily on clutter densities and scenario files."""
     with user_errors():
         if record is not None:
             check_video_path(record)  # before any work: a video that cannot be written
-        if heatmaps is not None and policy.value != "learned":
+        if heatmaps is not None and options.policy.value != "learned":
             raise GsctlError("--heatmaps: Q maps exist only for --policy learned")
         densities = [d.value for d in density or []]
         files = list(scenario or [])
         jobs, categories = plan_evaluation(
-            densities or ([] if files else ["max"]), files, episodes, seed
+            densities or ([] if files else ["max"]), files, episodes, options.seed
         )
-        spec = policy_spec(
-            policy.value,
-            checkpoint,
-            preset_name.value,
-            device,
-            rules,
-            learn,
-            gui,
-            feed,
-            settings or [],
-        )
-        folder = out or Path("results") / f"eval-{policy.value}-{stamp()}"
+        spec = options.spec(gui)
         recorder = EpisodeRecorder(record, heatmaps) if record or heatmaps else None
-        _evaluate_and_print(
-            spec, jobs, categories, folder, workers, "eval", recorder, address, quiet
-        )
+        _evaluate_and_print(spec, jobs, categories, options.folder("eval"), options, "eval",
+                            recorder)  # fmt: skip
 
 
 app.command("evaluate", help="Alias of `gsctl eval`.")(eval_command)
 
 
 @app.command("test-clutter")
+@evaluation_command
 def test_clutter(
-    checkpoint: CheckpointOption = None,
+    options: EvaluationOptions,
     episodes: Annotated[int, typer.Option(min=1, help="Episodes per density.")] = 30,
-    seed: SeedOption = 1000,
-    out: OutOption = None,
-    policy: PolicyOption = PolicyName.learned,
-    preset_name: PresetOption = PresetName.lite,
-    workers: WorkersOption = None,
-    learn: LearnOption = False,
-    rules: RulesOption = None,
-    device: DeviceOption = "auto",
-    address: AddressOption = None,
-    feed: FeedOption = None,
-    quiet: QuietOption = False,
-    settings: SetOption = None,
 ) -> None:
     """The paper's Table 1: min, medium, max clutter and the complicated scenarios."""
     with user_errors():
-        jobs, categories = plan_evaluation(list(CATEGORIES), [], episodes, seed)
-        spec = policy_spec(
-            policy.value,
-            checkpoint,
-            preset_name.value,
-            device,
-            rules,
-            learn,
-            feed=feed,
-            settings=settings or [],
-        )
-        folder = out or Path("results") / f"test-clutter-{policy.value}-{stamp()}"
-        _evaluate_and_print(
-            spec,
-            jobs,
-            categories,
-            folder,
-            workers,
-            "test-clutter",
-            address=address,
-            quiet=quiet,
-            reference=PAPER_TABLE1,
-        )
+        jobs, categories = plan_evaluation(list(CATEGORIES), [], episodes, options.seed)
+        folder = options.folder("test-clutter")
+        _evaluate_and_print(options.spec(), jobs, categories, folder, options, "test-clutter",
+                            reference=PAPER_TABLE1)  # fmt: skip
 
 
 @app.command()
@@ -305,44 +347,22 @@ def _paired_table(rows: list[dict[str, Any]], a: Path, b: Path) -> Table:
 
 
 @app.command("test-vpg")
+@evaluation_command
 def test_vpg(
-    checkpoint: CheckpointOption = None,
+    options: EvaluationOptions,
     episodes: Annotated[
         int,
         typer.Option(
             min=1, help="Runs of each of the 11 hard cases (VPG: 10), and random clutters."
         ),
     ] = 10,
-    seed: SeedOption = 1000,
-    out: OutOption = None,
-    policy: PolicyOption = PolicyName.learned,
-    preset_name: PresetOption = PresetName.lite,
-    workers: WorkersOption = None,
-    learn: LearnOption = False,
-    rules: RulesOption = None,
-    device: DeviceOption = "auto",
-    address: AddressOption = None,
-    feed: FeedOption = None,
-    quiet: QuietOption = False,
-    settings: SetOption = None,
 ) -> None:
     """VPG's Tables I and II: 30 random blocks and its 11 hard cases, beside VPG and SPOT."""
     with user_errors():
-        jobs, categories = plan_evaluation(list(VPG_CATEGORIES), [], episodes, seed)
-        spec = policy_spec(
-            policy.value,
-            checkpoint,
-            preset_name.value,
-            device,
-            rules,
-            learn,
-            feed=feed,
-            settings=settings or [],
-        )
-        folder = out or Path("results") / f"test-vpg-{policy.value}-{stamp()}"
-        summary = _evaluate(
-            spec, jobs, categories, folder, workers, "test-vpg", address=address, quiet=quiet
-        )
+        jobs, categories = plan_evaluation(list(VPG_CATEGORIES), [], episodes, options.seed)
+        spec = options.spec()
+        folder = options.folder("test-vpg")
+        summary = _evaluate(spec, jobs, categories, folder, options, "test-vpg")
         heading = (
             f"VPG's Tables I and II ({spec.kind}, rules {parse_rules(policy_rules(spec)).name})"
         )
