@@ -13,6 +13,7 @@ import pytest
 from gsctl.agents.rules import parse_rules
 from gsctl.core.presets import lite, paper, smoke
 from gsctl.core.results import read_csv, write_csv
+from gsctl.core.schemas import SUMMARY_COLUMNS
 from gsctl.eval.compare import Learned, _check_existing, match_runs, run_compare, train_variants
 from gsctl.eval.compare_files import (
     CURVE_COLUMNS,
@@ -21,7 +22,6 @@ from gsctl.eval.compare_files import (
     curve_rows,
     training_rows,
 )
-from gsctl.eval.evaluation import SUMMARY_COLUMNS
 from gsctl.eval.variants import CompareError, variant_config
 
 LEARNED = ("gs", "baseline", "resnet", "no-slide-rewards", "no-pretrained", "no-depth")

@@ -14,10 +14,10 @@ from gsctl.cli import app
 from gsctl.core.actions import GRASP, OUTCOME_LABELS, RIGHT_SLIDE, Action
 from gsctl.core.presets import lite, smoke
 from gsctl.core.results import read_csv
+from gsctl.core.schemas import EVAL_EPISODE_COLUMNS as EPISODE_COLUMNS
+from gsctl.core.schemas import EVAL_STEP_COLUMNS as STEP_COLUMNS
+from gsctl.core.schemas import SUMMARY_COLUMNS
 from gsctl.eval.evaluation import (
-    EPISODE_COLUMNS,
-    STEP_COLUMNS,
-    SUMMARY_COLUMNS,
     PolicySpec,
     build_policy,
     evaluate,

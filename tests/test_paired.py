@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 
 from gsctl.cli import app
 from gsctl.core.results import write_csv
-from gsctl.eval.evaluation import EPISODE_COLUMNS
+from gsctl.core.schemas import EVAL_EPISODE_COLUMNS as EPISODE_COLUMNS
 from gsctl.eval.paired import PAIRED_COLUMNS, PairingError, paired_rows
 
 runner = CliRunner()

@@ -16,9 +16,11 @@ from gsctl.cli import app
 from gsctl.core.actions import OUTCOME_LABELS
 from gsctl.core.presets import smoke
 from gsctl.core.results import read_csv
+from gsctl.core.schemas import TRAIN_EPISODE_COLUMNS as EPISODE_COLUMNS
+from gsctl.core.schemas import TRAIN_STEP_COLUMNS as STEP_COLUMNS
 from gsctl.loop.rollout import episode_objects, training_reset_options
 from gsctl.train.checkpoints import load_checkpoint, load_learned
-from gsctl.train.run_folder import EPISODE_COLUMNS, STEP_COLUMNS, deferred_interrupts
+from gsctl.train.run_folder import deferred_interrupts
 from gsctl.train.training import epsilon_for
 
 runner = CliRunner()

@@ -569,7 +569,8 @@ def test_vpg_random_reset_drops_thirty_blocks():
 @pytest.mark.slow
 def test_test_vpg_writes_the_evaluation_contract(tmp_path):
     from gsctl.cli import app
-    from gsctl.eval.evaluation import EPISODE_COLUMNS, SUMMARY_COLUMNS
+    from gsctl.core.schemas import EVAL_EPISODE_COLUMNS as EPISODE_COLUMNS
+    from gsctl.core.schemas import SUMMARY_COLUMNS
 
     out = tmp_path / "run"
     result = CliRunner().invoke(

@@ -28,7 +28,7 @@ gsctl.eval.compare_files):
     training.csv variant, episodes trained, window_first, window_last, success_rate,
                  grasp_success (raw training rates averaged over the last CURVE_WINDOW
                  episodes every run has logged: the runs at equal budget), run;
-    table.csv    variant, then gsctl.eval.evaluation.SUMMARY_COLUMNS (one row per variant and
+    table.csv    variant, then gsctl.core.schemas.SUMMARY_COLUMNS (one row per variant and
                  category), then policy, train_episodes, run (not with --no-eval);
     eval/<variant>/episodes.csv, summary.csv and run.json   the evaluation episodes (kept
                  when the compare runs again and they are still what it would play);

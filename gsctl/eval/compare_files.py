@@ -13,31 +13,12 @@ from rich.table import Table
 
 from gsctl.core.plots import line_plot, moving_average, write_png
 from gsctl.core.results import read_csv, write_csv
-from gsctl.eval.evaluation import SUMMARY_COLUMNS
+from gsctl.core.schemas import CURVE_COLUMNS, SUMMARY_COLUMNS, TRAINING_COLUMNS
 
 CURVE_WINDOW = 50
 """Episodes in the moving averages of curves.csv and curves.png."""
 TABLE_EXTRA: tuple[str, ...] = ("policy", "train_episodes", "run")
 """table.csv columns after the summary columns."""
-TRAINING_COLUMNS: tuple[str, ...] = (
-    "variant",
-    "episodes",
-    "window_first",
-    "window_last",
-    "success_rate",
-    "grasp_success",
-    "run",
-)
-"""training.csv columns."""
-CURVE_COLUMNS: tuple[str, ...] = (
-    "variant",
-    "episode",
-    "success_rate",
-    "grasp_success",
-    "success_rate_raw",
-    "grasp_success_raw",
-)
-"""curves.csv columns."""
 
 
 def _number(value: Any) -> float:

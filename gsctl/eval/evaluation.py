@@ -64,69 +64,6 @@ from gsctl.scenes.shape_geometry import MESH, ObjectSpec, object_size
 from gsctl.sim.env import GraspSlideEnv
 from gsctl.train.checkpoints import DEFAULT_CHECKPOINT, CheckpointError, load_learned
 
-EPISODE_COLUMNS: tuple[str, ...] = (
-    "category",
-    "scenario",
-    "episode",
-    "seed",
-    "objects",
-    "placed",
-    "actions",
-    "grasps",
-    "grasp_successes",
-    "slides",
-    "slide_changes",
-    "completed",
-    "success_rate",
-    "grasp_success",
-    "wall_s",
-    "action_efficiency",
-    "removed",
-    "policy",
-    "end",
-    "rules",
-)
-"""episodes.csv columns: the original contract first, then additions (docs/formats.md)."""
-
-SUMMARY_COLUMNS: tuple[str, ...] = (
-    "category",
-    "episodes",
-    "success_rate",
-    "grasp_success",
-    "completion",
-    "action_efficiency",
-    "success_rate_ci95",
-    "grasp_success_ci95",
-    "completion_ci95",
-    "action_efficiency_ci95",
-    "actions_mean",
-    "wall_s_mean",
-    "rules",
-)
-"""summary.csv columns: the original contract first, then additions (docs/formats.md)."""
-
-STEP_COLUMNS: tuple[str, ...] = (
-    "category",
-    "scenario",
-    "episode",
-    "seed",
-    "step",
-    "objects_before",
-    "action",
-    "rotation",
-    "row",
-    "col",
-    "q_value",
-    "reward",
-    "grasped",
-    "placed",
-    "changed",
-    "outcome",
-    "reason",
-    "target",
-)
-"""steps.csv columns of an evaluation: one row per action (docs/formats.md)."""
-
 
 class EvaluationError(GsctlError):
     """Bad evaluation input (unknown density or policy, missing files); the message names it."""

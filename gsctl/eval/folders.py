@@ -29,10 +29,8 @@ from gsctl.core.results import (
     write_csv,
     write_run_json,
 )
+from gsctl.core.schemas import EVAL_EPISODE_COLUMNS, EVAL_STEP_COLUMNS, SUMMARY_COLUMNS
 from gsctl.eval.evaluation import (
-    EPISODE_COLUMNS,
-    STEP_COLUMNS,
-    SUMMARY_COLUMNS,
     EpisodeJob,
     EvaluationError,
     PolicySpec,
@@ -186,8 +184,8 @@ def run_evaluation(
         return _job_key(row["category"], row["scenario"], row["episode"], row["seed"]) in done
 
     with (
-        CsvLog(out / UNFINISHED_STEPS, STEP_COLUMNS, keep=key_in_done) as steps_log,
-        CsvLog(out / UNFINISHED_EPISODES, EPISODE_COLUMNS, keep=key_in_done) as episodes_log,
+        CsvLog(out / UNFINISHED_STEPS, EVAL_STEP_COLUMNS, keep=key_in_done) as steps_log,
+        CsvLog(out / UNFINISHED_EPISODES, EVAL_EPISODE_COLUMNS, keep=key_in_done) as episodes_log,
     ):
 
         def finished(row: dict[str, Any]) -> None:
@@ -313,7 +311,7 @@ def write_results(
     summary = summarize(rows, categories)
     steps = [step for row in rows for step in row.get("steps", ())]
     if steps:
-        write_csv(Path(out) / "steps.csv", STEP_COLUMNS, steps)
-    write_csv(Path(out) / "episodes.csv", EPISODE_COLUMNS, rows)
+        write_csv(Path(out) / "steps.csv", EVAL_STEP_COLUMNS, steps)
+    write_csv(Path(out) / "episodes.csv", EVAL_EPISODE_COLUMNS, rows)
     write_csv(Path(out) / "summary.csv", SUMMARY_COLUMNS, summary)
     return summary

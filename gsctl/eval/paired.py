@@ -19,6 +19,7 @@ import numpy as np
 from gsctl.core.config import EVAL_DENSITIES, Z95
 from gsctl.core.errors import GsctlError
 from gsctl.core.results import read_csv, read_run_json, write_csv
+from gsctl.core.schemas import PAIRED_COLUMNS
 
 PAIRED_METRICS: dict[str, str] = {
     "success_rate": "success_rate",
@@ -28,22 +29,6 @@ PAIRED_METRICS: dict[str, str] = {
 """Metrics compared (as summary.csv names them) and the episodes.csv column of each; grasp
 success over the pairs in which both evaluations grasped."""
 
-PAIRED_COLUMNS: tuple[str, ...] = (
-    "category",
-    "metric",
-    "pairs",
-    "a_mean",
-    "b_mean",
-    "difference",
-    "difference_se",
-    "difference_ci95",
-    "a_ahead",
-    "b_ahead",
-    "ties",
-    "a",
-    "b",
-)
-"""Columns of paired.csv, one row per category and metric (see docs/formats.md)."""
 
 _KEY_COLUMNS = ("category", "scenario", "episode", "seed")
 

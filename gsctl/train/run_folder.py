@@ -2,8 +2,8 @@
 
 A run folder holds:
     config.json        the run's full Config;
-    steps.csv          one row per action (STEP_COLUMNS);
-    episodes.csv       one row per episode (EPISODE_COLUMNS);
+    steps.csv          one row per action (gsctl.core.schemas.TRAIN_STEP_COLUMNS);
+    episodes.csv       one row per episode (gsctl.core.schemas.TRAIN_EPISODE_COLUMNS);
     checkpoints/latest.pt    weights, optimizer, counters and RNG states after the
                        last finished episode (written every episode);
     checkpoints/replay/      the replay memory matching latest.pt (gsctl.train.replay_files:
@@ -31,72 +31,6 @@ from pathlib import Path
 
 from gsctl.core.config import Config
 from gsctl.core.errors import GsctlError
-
-STEP_COLUMNS: tuple[str, ...] = (
-    "episode",
-    "step",
-    "action",
-    "rotation",
-    "row",
-    "col",
-    "q_value",
-    "reward",
-    "grasped",
-    "placed",
-    "changed",
-    "epsilon",
-    "loss",
-    "explored",
-    "iteration",
-    "reason",
-    "actor",
-    "weights_version",
-    "outcome",
-    "objects_before",
-    "target",
-)
-"""steps.csv columns: the original contract first, then additions (docs/formats.md)."""
-
-
-EPISODE_COLUMNS: tuple[str, ...] = (
-    "episode",
-    "objects",
-    "placed",
-    "actions",
-    "grasps",
-    "grasp_successes",
-    "slides",
-    "slide_changes",
-    "success_rate",
-    "grasp_success",
-    "epsilon",
-    "wall_s",
-    "completed",
-    "iterations",
-    "loss_mean",
-    "actor",
-    "weights_version",
-)
-"""Training episodes.csv columns: the contract first, then additions."""
-
-
-DEMO_COLUMNS: tuple[str, ...] = (
-    "demo_episode",
-    "seed",
-    "objects",
-    "placed",
-    "actions",
-    "grasps",
-    "grasp_successes",
-    "slides",
-    "slide_changes",
-    "success_rate",
-    "grasp_success",
-    "completed",
-    "reward_sum",
-    "wall_s",
-)
-"""demo.csv columns: one row per demonstration episode."""
 
 
 class TrainingError(GsctlError):

@@ -47,6 +47,7 @@ from gsctl.core.cluster import ray_session
 from gsctl.core.config import Config, ConfigError
 from gsctl.core.hosts import usable_cpus
 from gsctl.core.results import CsvLog, atomic_write_text
+from gsctl.core.schemas import DEMO_COLUMNS, TRAIN_EPISODE_COLUMNS, TRAIN_STEP_COLUMNS
 from gsctl.loop.rollout import (
     TRAIN_CATEGORY,
     EpisodeHook,
@@ -73,9 +74,6 @@ from gsctl.train.checkpoints import (
 )
 from gsctl.train.replay_files import ReplayFiles
 from gsctl.train.run_folder import (
-    DEMO_COLUMNS,
-    EPISODE_COLUMNS,
-    STEP_COLUMNS,
     TrainingError,
     deferred_interrupts,
 )
@@ -209,8 +207,8 @@ class Trainer(EpisodeHook):
         def keep(row: dict[str, str]) -> bool:
             return int(row["episode"]) < self.episode
 
-        self.steps_log = CsvLog(self.run_dir / "steps.csv", STEP_COLUMNS, keep)
-        self.episodes_log = CsvLog(self.run_dir / "episodes.csv", EPISODE_COLUMNS, keep)
+        self.steps_log = CsvLog(self.run_dir / "steps.csv", TRAIN_STEP_COLUMNS, keep)
+        self.episodes_log = CsvLog(self.run_dir / "episodes.csv", TRAIN_EPISODE_COLUMNS, keep)
 
     def _resume_config(self, requested: Config, episodes: int | None, actors: int | None) -> Config:
         path = self.run_dir / "config.json"
@@ -327,7 +325,7 @@ class Trainer(EpisodeHook):
         metrics = episode_metrics(result.objects, result.outcomes)
         row = {
             "episode": self.episode,
-            **{k: metrics[k] for k in EPISODE_COLUMNS if k in metrics},
+            **{k: metrics[k] for k in TRAIN_EPISODE_COLUMNS if k in metrics},
             "epsilon": self.epsilon,
             "wall_s": result.wall_s,
             "iterations": int(self.learner.iteration),
@@ -616,7 +614,7 @@ class Trainer(EpisodeHook):
         metrics = episode_metrics(end.objects, flight.outcomes)
         return {
             "episode": event.episode,
-            **{k: metrics[k] for k in EPISODE_COLUMNS if k in metrics},
+            **{k: metrics[k] for k in TRAIN_EPISODE_COLUMNS if k in metrics},
             "epsilon": flight.epsilon,
             "wall_s": end.wall_s,
             "iterations": int(flight.rows[-1]["iteration"]) if flight.rows else "",
