@@ -34,6 +34,23 @@ def one_thread() -> Iterator[None]:
     torch.set_num_threads(threads)
 
 
+def assert_one_line_error(result: Any, *needles: str) -> None:
+    """A CliRunner result is one `error:` line (no traceback), exit code 1, holding every
+    needle."""
+    assert result.exit_code == 1, result.output
+    text = result.output.strip()
+    assert text.startswith("error:") and "Traceback" not in text, text
+    assert "\n" not in text, text
+    for needle in needles:
+        assert needle in text, text
+
+
+@pytest.fixture(scope="session")
+def one_line_error() -> Callable[..., None]:
+    """`one_line_error(result, *needles)`: the result is one error line holding the needles."""
+    return assert_one_line_error
+
+
 @pytest.fixture(scope="session")
 def write_checkpoint() -> Callable[..., Path]:
     """`write_checkpoint(path, config, qnet=None, seed=0) -> path`: a gsctl checkpoint file.

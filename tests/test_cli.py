@@ -3,6 +3,7 @@
 import json
 
 import pytest
+from conftest import assert_one_line_error
 from rich.console import Console
 from typer.testing import CliRunner
 
@@ -26,20 +27,11 @@ def test_help_lists_every_command():
         assert name in result.output
 
 
-def _one_line_error(result, *needles):
-    assert result.exit_code == 1, result.output
-    text = result.output.strip()
-    assert "Traceback" not in text
-    assert text.startswith("error:"), text
-    for needle in needles:
-        assert needle in text, text
-
-
 def test_unknown_backbone_is_one_clear_line(tmp_path):
     result = runner.invoke(
         app, ["train", "--preset", "smoke", "--backbone", "vgg", "--run-dir", str(tmp_path / "r")]
     )
-    _one_line_error(result, "--backbone", "vgg")
+    assert_one_line_error(result, "--backbone", "vgg")
     assert not (tmp_path / "r").exists()
 
 
@@ -61,7 +53,7 @@ def test_a_bad_setting_is_one_line_and_writes_nothing(tmp_path, args, needles):
     out = tmp_path / "out"
     option = "--run-dir" if args[0] == "train" else "--out"
     result = runner.invoke(app, [*args, option, str(out)])
-    _one_line_error(result, *needles)
+    assert_one_line_error(result, *needles)
     assert not out.exists()
 
 
@@ -74,7 +66,7 @@ def test_a_learned_policys_network_cannot_be_set(tmp_path, write_checkpoint):
         app,
         ["eval", "--checkpoint", str(checkpoint), "--set", "model.width=8", "--out", str(out)],
     )
-    _one_line_error(result, "model.width", "checkpoint")
+    assert_one_line_error(result, "model.width", "checkpoint")
     assert not out.exists()
 
 
@@ -84,21 +76,21 @@ def test_missing_pretrained_file_is_one_clear_line(tmp_path):
         app,
         ["train", "--preset", "smoke", "--pretrained", str(missing), "--run-dir", str(tmp_path)],
     )
-    _one_line_error(result, "--pretrained", "nothing.pth")
+    assert_one_line_error(result, "--pretrained", "nothing.pth")
 
 
 def test_resume_of_empty_or_foreign_folder_is_refused(tmp_path):
     result = runner.invoke(
         app, ["train", "--preset", "smoke", "--resume", "--run-dir", str(tmp_path)]
     )
-    _one_line_error(result, str(tmp_path), "nothing to resume")
+    assert_one_line_error(result, str(tmp_path), "nothing to resume")
     (tmp_path / "config.json").write_text('{"flavour": "vanilla"}')
     (tmp_path / "checkpoints").mkdir()
     (tmp_path / "checkpoints" / "latest.pt").write_bytes(b"x")
     result = runner.invoke(
         app, ["train", "--preset", "smoke", "--resume", "--run-dir", str(tmp_path)]
     )
-    _one_line_error(result, "config.json")
+    assert_one_line_error(result, "config.json")
 
 
 def test_eval_with_missing_checkpoint_writes_nothing(tmp_path):
@@ -106,7 +98,7 @@ def test_eval_with_missing_checkpoint_writes_nothing(tmp_path):
     result = runner.invoke(
         app, ["eval", "--checkpoint", str(tmp_path / "none.pt"), "--out", str(out)]
     )
-    _one_line_error(result, "none.pt")
+    assert_one_line_error(result, "none.pt")
     assert not out.exists()
 
 
@@ -114,7 +106,7 @@ def test_eval_with_foreign_checkpoint_is_refused(tmp_path):
     bad = tmp_path / "model.pt"
     bad.write_bytes(b"\x00\x01 not torch")
     result = runner.invoke(app, ["eval", "--checkpoint", str(bad), "--out", str(tmp_path / "o")])
-    _one_line_error(result, "model.pt", "checkpoint")
+    assert_one_line_error(result, "model.pt", "checkpoint")
 
 
 def test_unknown_density_is_refused():
@@ -130,10 +122,10 @@ def test_bad_scenario_file_is_refused_by_name(tmp_path):
     result = runner.invoke(
         app, ["eval", "--policy", "random", "--scenario", str(bad), "--out", str(out)]
     )
-    _one_line_error(result, "bad.toml", "sphere")
+    assert_one_line_error(result, "bad.toml", "sphere")
     assert not out.exists()
     result = runner.invoke(app, ["scenario", "check", str(bad)])
-    _one_line_error(result, "bad.toml")
+    assert_one_line_error(result, "bad.toml")
 
 
 @pytest.mark.slow
@@ -152,7 +144,7 @@ def test_compare_no_eval_without_a_learned_variant_is_refused(tmp_path):
     result = runner.invoke(
         app, ["compare", "heuristic", "--preset", "smoke", "--no-eval", "--out", str(out)]
     )
-    _one_line_error(result, "--no-eval", "learned variant")
+    assert_one_line_error(result, "--no-eval", "learned variant")
     assert not out.exists()
 
 
@@ -167,6 +159,17 @@ def _episodes(path, first, count):
     return path
 
 
+def _line_colours(image) -> int:  # noqa: ANN001
+    """Distinct saturated colours with at least 100 pixels each: the drawn curves (axes,
+    grid and text are grey)."""
+    import numpy as np
+
+    pixels = image.reshape(-1, 3).astype(int)
+    saturated = pixels[(pixels.max(axis=1) - pixels.min(axis=1)) > 80]
+    colours, counts = np.unique(saturated // 32, axis=0, return_counts=True)
+    return int((counts >= 100).sum())
+
+
 def test_curve_joins_a_warm_started_run_after_its_source(tmp_path):
     import cv2
 
@@ -177,8 +180,9 @@ def test_curve_joins_a_warm_started_run_after_its_source(tmp_path):
     assert result.exit_code == 0, result.output
     image = cv2.imread(str(out))
     assert image is not None and image.shape[0] > 100 and image.shape[1] > 100
+    assert _line_colours(image) >= 1  # a curve is drawn, not just the axes
     result = runner.invoke(app, ["curve", str(second), str(first), "--out", str(out)])
-    _one_line_error(result, "a.csv", "episode 0")
+    assert_one_line_error(result, "a.csv", "episode 0")
 
 
 def test_curve_overlays_runs_that_cover_the_same_episodes(tmp_path):
@@ -194,10 +198,11 @@ def test_curve_overlays_runs_that_cover_the_same_episodes(tmp_path):
     assert result.exit_code == 0, result.output
     image = cv2.imread(str(out))
     assert image is not None and image.shape[1] > 900  # widened for the runs' names
+    assert _line_colours(image) >= 2  # one curve per run, each its own colour
     joined = runner.invoke(app, ["curve", *map(str, runs), "--out", str(out)])
-    _one_line_error(joined, "episode 0")  # joined, the same episodes twice are refused
+    assert_one_line_error(joined, "episode 0")  # joined, the same episodes twice are refused
     bad = runner.invoke(app, ["curve", str(runs[0]), "--out", str(out), "--x", "hours"])
-    _one_line_error(bad, "--x", "episode", "iteration")
+    assert_one_line_error(bad, "--x", "episode", "iteration")
 
 
 def test_an_actors_run_is_drawn_against_the_updates_made_by_each_logged_episode():
@@ -215,18 +220,20 @@ def test_an_actors_run_is_drawn_against_the_updates_made_by_each_logged_episode(
 def test_bench_refuses_an_unknown_backbone(tmp_path):
     out = tmp_path / "bench.json"
     result = runner.invoke(app, ["bench", "--backbone", "vgg", "--json", str(out)])
-    _one_line_error(result, "--backbone", "vgg")
+    assert_one_line_error(result, "--backbone", "vgg")
     assert not out.exists()
 
 
 def test_bench_refuses_an_unknown_part_in_one_line():
-    _one_line_error(runner.invoke(app, ["bench", "--only", "foo"]), "--only", "'foo'", "decision")
+    assert_one_line_error(
+        runner.invoke(app, ["bench", "--only", "foo"]), "--only", "'foo'", "decision"
+    )
 
 
 @pytest.mark.parametrize("command", ["eval", "test-clutter", "compare gs", "ship run --out x.pt"])
 def test_every_evaluation_command_refuses_bad_rules_in_one_line(command, tmp_path):
     result = runner.invoke(app, [*command.split(), "--rules", "guard,bogus"])
-    _one_line_error(result, "--rules", "unknown rule 'bogus'", "slide-margin")
+    assert_one_line_error(result, "--rules", "unknown rule 'bogus'", "slide-margin")
 
 
 def test_rules_lists_every_rule_and_the_named_sets():
@@ -241,7 +248,7 @@ def test_rules_lists_every_rule_and_the_named_sets():
 @pytest.mark.parametrize("command", ["train --preset smoke", "eval", "test-clutter", "compare gs"])
 def test_an_unknown_feed_is_one_line(command, tmp_path):
     result = runner.invoke(app, [*command.split(), "--feed", "conveyor"])
-    _one_line_error(result, "--feed", "'conveyor'", "drop, belt")
+    assert_one_line_error(result, "--feed", "'conveyor'", "drop, belt")
 
 
 @pytest.mark.slow
@@ -363,5 +370,5 @@ def test_a_train_option_is_checked_as_its_field_and_named_as_typed(tmp_path, arg
     result = runner.invoke(
         app, ["train", "--preset", "smoke", *args, "--run-dir", str(tmp_path / "r")]
     )
-    _one_line_error(result, *needles)
+    assert_one_line_error(result, *needles)
     assert not (tmp_path / "r").exists()

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import assert_one_line_error
 from typer.testing import CliRunner
 
 import gsctl.train.pretrain as pretrain_module
@@ -52,15 +53,6 @@ def no_rendering(monkeypatch: pytest.MonkeyPatch) -> list[str]:
 
     monkeypatch.setattr(pretrain_module, "render_samples", render)
     return asked
-
-
-def one_line_error(result, *needles: str) -> None:  # noqa: ANN001
-    assert result.exit_code == 1, result.output
-    text = result.output.strip()
-    assert text.startswith("error:") and "Traceback" not in text, text
-    assert len(text.splitlines()) == 1, text
-    for needle in needles:
-        assert needle in text, text
 
 
 @pytest.mark.parametrize("backbone", PRETRAIN_BACKBONES)
@@ -122,10 +114,10 @@ def test_cli_refusals_are_one_line(tmp_path: Path, no_rendering: list[str]) -> N
     out = tmp_path / "t.pt"
     out.write_bytes(b"x")
     result = runner.invoke(app, ["pretrain", "--backbone", "res_lite", "--out", str(out)])
-    one_line_error(result, "t.pt", "--force")
+    assert_one_line_error(result, "t.pt", "--force")
     assert out.read_bytes() == b"x"
     result = runner.invoke(app, ["pretrain", "--backbone", "densenet121", "--out", str(out)])
-    one_line_error(result, "--backbone", "dense_lite and res_lite")
+    assert_one_line_error(result, "--backbone", "dense_lite and res_lite")
     assert no_rendering == []
 
 
@@ -158,7 +150,7 @@ def test_train_with_a_file_of_another_trunk_is_one_line(tmp_path: Path, write_tr
     result = runner.invoke(
         app, ["train", "--preset", "smoke", "--pretrained", str(path), "--run-dir", str(run)]
     )
-    one_line_error(result, "res.pt", "missing key 'conv0.weight'", "dense_lite")
+    assert_one_line_error(result, "res.pt", "missing key 'conv0.weight'", "dense_lite")
     assert not run.exists()
 
 
@@ -169,7 +161,9 @@ def test_train_with_an_unexpected_key_is_one_line(tmp_path: Path, write_trunk) -
     result = runner.invoke(
         app, ["train", "--preset", "smoke", "--pretrained", str(path), "--run-dir", str(run)]
     )
-    one_line_error(result, "deeper.pt", "unexpected key 'denseblock2.denselayer99.conv1.weight'")
+    assert_one_line_error(
+        result, "deeper.pt", "unexpected key 'denseblock2.denselayer99.conv1.weight'"
+    )
     assert not run.exists()
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gsctl.core.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Outcome, reward
+from gsctl.core.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, outcome_label, reward
 from gsctl.sim.cell import Cell
 from gsctl.sim.primitives import _Abort, _Motion, grasp, slide
 from gsctl.sim.shapes import SHAPES, ObjectSpec
@@ -107,9 +107,11 @@ def test_wedged_cube_never_raises(cell):
     specs = [ObjectSpec("cube", (dx * CUBE, 0.0, 0.0)) for dx in (-1.0, 0.0, 1.0)]
     cell.load(specs)
     outcome = grasp(cell, cell.to_world(0.0, 0.0, CUBE), 0.0)
-    assert isinstance(outcome, Outcome)
-    if not outcome.placed:
-        assert outcome.reason
+    # The open fingers come down on the neighbours: the descent stops, the action fails
+    # with its reason, nothing moves, and the arm is back home for the next action.
+    assert outcome.kind == GRASP and not outcome.grasped and not outcome.changed
+    assert outcome_label(outcome) == "stopped_descending", outcome.reason
+    assert _at_home(cell)
     assert _at_home(cell)
 
 

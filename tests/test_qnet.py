@@ -292,11 +292,16 @@ def test_memory_efficient_q_at_matches_standard() -> None:
     kinds, rotations = torch.tensor([0, 0]), torch.tensor([1, 2])
     for net in (standard, efficient):
         net.q_at(c, h, kinds, rotations)[:, 8:24, 8:24].sum().backward()
+    compared = 0
     for (name, a), (_, b) in zip(
         standard.named_parameters(), efficient.named_parameters(), strict=True
     ):
+        assert (a.grad is None) == (b.grad is None), name
         if a.grad is not None:
             torch.testing.assert_close(b.grad, a.grad, atol=1e-5, rtol=1e-4, msg=name)
+            compared += 1
+    # The grasp FCN was trained on: every one of its parameters has a gradient to compare.
+    assert compared >= len(list(standard.fcns["grasp"].parameters()))
 
 
 def test_q_maps_is_inference_only_and_keeps_the_mode() -> None:

@@ -58,8 +58,10 @@ def test_quiet_progress_prints_nothing(capsys):
     "command", ["eval", "test-clutter", "test-vpg", "compare", "bench", "pretrain"]
 )
 def test_every_long_command_takes_quiet(command):
-    result = runner.invoke(app, [command, "--help"])
-    assert result.exit_code == 0 and "--quiet" in result.output
+    # --quiet parses: the command goes on to refuse the bad preset after it, not --quiet.
+    result = runner.invoke(app, [command, "--quiet", "--preset", "nope"])
+    assert result.exit_code == 1 and "--preset" in result.output, result.output
+    assert "--quiet" not in result.output
 
 
 # --- the shared progress of compare, bench and pretrain ------------------------------------------

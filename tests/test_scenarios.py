@@ -216,7 +216,11 @@ def test_interpenetrating_objects_are_refused(tmp_path):
 @pytest.mark.slow
 def test_touching_objects_are_accepted(tmp_path):
     text = 'name = "x"\n' + OBJ + '[[objects]]\nshape = "cube"\nposition = [0.05, 0.0]\n'
-    check_scenario(write(tmp_path, text), WS, SIM)
+    scenario = check_scenario(write(tmp_path, text), WS, SIM)
+    assert [(o.shape, o.position[:2]) for o in scenario.objects] == [
+        ("cube", (0.0, 0.0)),
+        ("cube", (0.05, 0.0)),
+    ]
 
 
 @pytest.mark.slow

@@ -9,6 +9,7 @@ import subprocess
 import cv2
 import numpy as np
 import pytest
+from conftest import assert_one_line_error
 from typer.testing import CliRunner
 
 from gsctl.cli import app
@@ -109,27 +110,19 @@ def test_the_panel_draws_both_heightmaps_and_the_action():
     assert joined.shape == (360, 480 + 180, 3)
 
 
-def _one_line_error(result, *needles):
-    assert result.exit_code == 1, result.output
-    text = result.output.strip()
-    assert text.startswith("error:") and "Traceback" not in text and "\n" not in text, text
-    for needle in needles:
-        assert needle in text, text
-
-
 def test_record_into_a_missing_folder_is_one_line_and_writes_nothing(tmp_path):
     out = tmp_path / "out"
     target = tmp_path / "nowhere" / "episode.mp4"
     args = ["eval", "--policy", "random", "--preset", "smoke", "--density", "min",
             "--episodes", "1", "--record", str(target), "--out", str(out)]  # fmt: skip
-    _one_line_error(runner.invoke(app, args), "--record", "nowhere", "does not exist")
+    assert_one_line_error(runner.invoke(app, args), "--record", "nowhere", "does not exist")
     assert not out.exists() and not target.parent.exists()
 
 
 def test_record_with_an_unknown_suffix_is_one_line(tmp_path):
     args = ["eval", "--policy", "random", "--preset", "smoke", "--record",
             str(tmp_path / "episode.avi"), "--out", str(tmp_path / "out")]  # fmt: skip
-    _one_line_error(runner.invoke(app, args), "--record", ".avi", ".mp4", ".webm")
+    assert_one_line_error(runner.invoke(app, args), "--record", ".avi", ".mp4", ".webm")
     assert not (tmp_path / "out").exists()
 
 
