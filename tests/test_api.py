@@ -81,7 +81,7 @@ def test_evaluate_returns_the_summary_and_writes_the_folder_when_asked(tmp_path)
     (row,) = summary
     assert row["category"] == "min" and row["episodes"] == 1 and row["rules"] == "paper"
     assert {p.name for p in (tmp_path / "out").iterdir()} == {
-        "episodes.csv", "summary.csv", "run.json"
+        "episodes.csv", "summary.csv", "steps.csv", "run.json"
     }  # fmt: skip
     again = gsctl.evaluate("random", densities="min", episodes=1, preset="smoke")
     assert again[0]["success_rate"] == row["success_rate"]  # the same episode
@@ -95,4 +95,5 @@ def test_the_example_of_docs_api_runs(capsys, monkeypatch):
     exec(compile(_first_python_block(API_DOC.read_text()), str(API_DOC), "exec"), {})
     out = capsys.readouterr().out
     assert re.search(r"placed \d+ of \d+ objects", out), out
-    assert re.search(r"^min \d\.\d+ gsctl$", out, re.MULTILINE), out
+    stored = re.escape(parse_rules("gsctl").spec)  # the rules as stored, every value written
+    assert re.search(rf"^min \d\.\d+ {stored}$", out, re.MULTILINE), out

@@ -45,6 +45,31 @@ def _bad_scenario(folder: Path) -> None:
     )
 
 
+def _novel_scenario(folder: Path, name: str, obj: str) -> None:
+    (folder / f"{name}.toml").write_text(
+        f'name = "{name}"\n[[objects]]\nshape = "object"\nobject = "{obj}"\nposition = [0.0, 0.0]\n'
+    )
+
+
+def _broken_object(folder: Path) -> None:
+    (folder / "broken.obj").write_text("v nan nan nan\nv 0 0 0.05\nv 0 0.05 0\nf 1 2 3\n")
+    _novel_scenario(folder, "broken", "broken.obj")
+
+
+def _flat_object(folder: Path) -> None:
+    # A 60 x 60 x 1 mm plate: 15 mm thick, the least a grasp can hold, it would be 0.9 m wide.
+    corners = [(x, y, z) for x in (0, 0.06) for y in (0, 0.06) for z in (0, 0.001)]
+    faces = ((1, 2, 4), (1, 4, 3), (5, 7, 8), (5, 8, 6), (1, 5, 6), (1, 6, 2),
+             (3, 4, 8), (3, 8, 7), (1, 3, 7), (1, 7, 5), (2, 6, 8), (2, 8, 4))  # fmt: skip
+    lines = [f"v {x} {y} {z}" for x, y, z in corners] + [f"f {a} {b} {c}" for a, b, c in faces]
+    (folder / "flat.obj").write_text("\n".join(lines) + "\n")
+    _novel_scenario(folder, "flat", "flat.obj")
+
+
+def _unknown_object(folder: Path) -> None:
+    _novel_scenario(folder, "spoon", "daily/spoon")
+
+
 def _empty_run(folder: Path) -> None:
     (folder / "run").mkdir()
 
@@ -139,8 +164,40 @@ CASES: tuple[Case, ...] = (
         "eval --policy heuristic --preset smoke --scenario DIR/bad.toml --out DIR/o",
         "error: DIR/bad.toml: object 1 (sphere): unknown shape 'sphere'; expected one of cube, "
         "cuboid, plank, pillar, cylinder, half_cylinder, triangular_prism, arch, l_block, "
-        "t_block or mesh",
+        "t_block, mesh or object",
         _bad_scenario,
+    ),
+    Case(
+        "eval --policy random --preset smoke --object-set plastic --out DIR/o",
+        "error: --object-set: expected one of blocks, random, daily, mixed, got 'plastic'",
+    ),
+    Case(
+        "test-novel --policy random --preset smoke --object-set plastic --out DIR/o",
+        "error: --object-set: expected one of blocks, random, daily, mixed, got 'plastic'",
+    ),
+    Case(
+        "train --preset smoke --object-set plastic --run-dir DIR/o",
+        "error: --object-set: expected one of blocks, random, daily, mixed, got 'plastic'",
+    ),
+    Case(
+        "eval --policy heuristic --preset smoke --scenario DIR/spoon.toml --out DIR/o",
+        "error: DIR/spoon.toml: object 1 (object daily/spoon): unknown object 'daily/spoon'; "
+        "expected random/000 to random/999, daily/mug, daily/duck, daily/teddy, "
+        "daily/soccerball, daily/lego, daily/jenga",
+        _unknown_object,
+    ),
+    Case(
+        "eval --policy heuristic --preset smoke --scenario DIR/broken.toml --out DIR/o",
+        "error: DIR/broken.toml: object 1 (object broken.obj): DIR/broken.obj: line 1: a vertex "
+        "needs three finite coordinates",
+        _broken_object,
+    ),
+    Case(
+        "eval --policy heuristic --preset smoke --scenario DIR/flat.toml --out DIR/o",
+        "error: DIR/flat.toml: object 1 (object flat.obj): DIR/flat.obj: no scale fits a "
+        "top-down grasp: 15 mm thick, the least the fingertips can close on, it would be 900 mm "
+        "long (at most 100) and 900 mm across where narrowest (at most 80)",
+        _flat_object,
     ),
     Case(
         "eval --policy random --preset smoke --density min --episodes 1 --out DIR/o",

@@ -116,15 +116,16 @@ def test_smoke_train_writes_every_file(tmp_path):
     # A run.json of gsctl 0.1 (separate eval fields) is read as the rules it stood for.
     old = {"eval": {"guard": True, "slide_margin": 0.2}}
     result = ship_measured(old, "--rules", "guard")
-    assert result.exit_code == 1 and "guard,slide-margin=0.2" in result.output
+    assert result.exit_code == 1 and "guard=0.02,slide-margin=0.2" in result.output
     result = ship_measured(old, "--rules", "slide-margin=0.2,guard")
     assert result.exit_code == 0, result.output
     config, _ = load_learned(str(refused))
-    assert config.eval.rules == "guard,slide-margin=0.2"
+    stored = "guard=0.02,slide-margin=0.2"  # every rule with its value
+    assert config.eval.rules == stored
     card = json.loads(refused.with_suffix(".json").read_text())
-    assert card["rules"] == "guard,slide-margin=0.2"
+    assert card["rules"] == stored
     assert card["config"]["eval"] == asdict(config.eval)
-    assert card["evaluation"]["rules"] == "guard,slide-margin=0.2"
+    assert card["evaluation"]["rules"] == stored
     result = ship_measured(old, "--rules", "bogus")
     assert result.exit_code == 1 and "--rules: unknown rule 'bogus'" in result.output
 

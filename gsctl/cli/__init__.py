@@ -7,6 +7,7 @@ Importing the command modules registers their commands on the one typer app.
 # isort: off
 from gsctl.cli import train  # noqa: F401
 from gsctl.cli import evaluate  # noqa: F401
+from gsctl.cli import novel  # noqa: F401
 from gsctl.cli import compare  # noqa: F401
 from gsctl.cli import tools  # noqa: F401
 

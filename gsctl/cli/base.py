@@ -131,6 +131,15 @@ FeedOption = Annotated[
         "until the IR beam breaks, the paper's way); default: the preset's or checkpoint's."
     ),
 ]
+ObjectSetOption = Annotated[
+    str | None,
+    typer.Option(
+        "--object-set",
+        help="What the random clutter (min, medium, max) is made of: blocks (the paper's 10 "
+        "shapes), random, daily or mixed (docs/novel.md); default blocks, whatever a policy "
+        "was trained on. Its categories are then named random-min, ...",
+    ),
+]
 AddressOption = Annotated[
     str | None,
     typer.Option(

@@ -24,6 +24,7 @@ from gsctl.cli.base import (
     FeedOption,
     GuiOption,
     LearnOption,
+    ObjectSetOption,
     OutOption,
     PolicyName,
     PolicyOption,
@@ -144,8 +145,8 @@ class EvaluationOptions:
     settings: list[str] | None
     """`--set section.field=value` overrides."""
 
-    def spec(self, gui: bool = False) -> PolicySpec:
-        """The policy these options ask for."""
+    def spec(self, gui: bool = False, object_set: str | None = None) -> PolicySpec:
+        """The policy these options ask for (`object_set`: a command's --object-set)."""
         return policy_spec(
             self.policy.value,
             self.checkpoint,
@@ -156,6 +157,7 @@ class EvaluationOptions:
             gui,
             self.feed,
             self.settings or [],
+            object_set,
         )
 
     def folder(self, command: str) -> Path:
@@ -271,6 +273,7 @@ def eval_command(
         Path | None, typer.Option(help="Folder for one Q-map PNG per decision (first episode).")
     ] = None,
     gui: GuiOption = False,
+    object_set: ObjectSetOption = None,
 ) -> None:
     """Evaluate a policy greedily on clutter densities and scenario files."""
     with user_errors():
@@ -280,10 +283,11 @@ def eval_command(
             raise GsctlError("--heatmaps: Q maps exist only for --policy learned")
         densities = [d.value for d in density or []]
         files = list(scenario or [])
+        spec = options.spec(gui, object_set)
         jobs, categories = plan_evaluation(
-            densities or ([] if files else ["max"]), files, episodes, options.seed
-        )
-        spec = options.spec(gui)
+            densities or ([] if files else ["max"]), files, episodes, options.seed,
+            spec.config.sim.object_set,
+        )  # fmt: skip
         recorder = EpisodeRecorder(record, heatmaps) if record or heatmaps else None
         _evaluate_and_print(spec, jobs, categories, options.folder("eval"), options, "eval",
                             recorder)  # fmt: skip
@@ -297,12 +301,16 @@ app.command("evaluate", help="Alias of `gsctl eval`.")(eval_command)
 def test_clutter(
     options: EvaluationOptions,
     episodes: Annotated[int, typer.Option(min=1, help="Episodes per density.")] = 30,
+    object_set: ObjectSetOption = None,
 ) -> None:
     """The paper's Table 1: min, medium, max clutter and the complicated scenarios."""
     with user_errors():
-        jobs, categories = plan_evaluation(list(CATEGORIES), [], episodes, options.seed)
+        spec = options.spec(object_set=object_set)
+        jobs, categories = plan_evaluation(
+            list(CATEGORIES), [], episodes, options.seed, spec.config.sim.object_set
+        )
         folder = options.folder("test-clutter")
-        _evaluate_and_print(options.spec(), jobs, categories, folder, options, "test-clutter",
+        _evaluate_and_print(spec, jobs, categories, folder, options, "test-clutter",
                             reference=PAPER_TABLE1)  # fmt: skip
 
 

@@ -26,8 +26,9 @@ from gsctl.cli.base import (
 from gsctl.core.config import BACKBONES
 from gsctl.core.plots import CURVE_AXES, write_training_curve
 from gsctl.core.presets import checked_backbone, preset
+from gsctl.scenes.scenario_files import ScenarioError
 from gsctl.scenes.vpg import import_cases
-from gsctl.sim.scenario_check import check_scenario, render_scenario
+from gsctl.sim.scenario_check import check_scenario, render_category, render_scenario
 from gsctl.sim.shapes import write_decomposition
 from gsctl.tools.bench import bench_table, run_bench
 from gsctl.tools.export import export_checkpoint
@@ -198,15 +199,29 @@ def scenario_check(
 
 @scenario_app.command("show")
 def scenario_show(
-    file: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
     out: Annotated[Path, typer.Option(help="PNG file to write.")],
+    file: Annotated[Path | None, typer.Argument(help="Scenario TOML file.")] = None,
+    density: Annotated[
+        str | None,
+        typer.Option(
+            help="Instead of a file, the scene an episode of this category starts from: "
+            "min, medium, max, random-min, daily-max, ... (docs/novel.md), packed, vpg-random."
+        ),
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Scene seed of --density.")] = 0,
     preset_name: Annotated[PresetName, typer.Option("--preset", help="Preset.")] = PresetName.lite,
 ) -> None:
     """Picture of the settled scene: camera view, colour and height heightmaps."""
     with user_errors():
+        if (file is None) == (density is None):
+            raise ScenarioError("gsctl scenario show: give either a scenario FILE or --density")
         config = preset(preset_name.value)
-        render_scenario(file, out, config.workspace, config.sim)
-        console.print(f"wrote {out}")
+        if file is not None:
+            render_scenario(file, out, config.workspace, config.sim)
+            console.print(f"wrote {out}")
+        else:
+            objects = render_category(config, str(density), seed, out)
+            console.print(f"wrote {out} ({density}, seed {seed}: {objects} objects)")
 
 
 @scenario_app.command("import-vpg")

@@ -62,6 +62,7 @@ FLAGS: dict[str, tuple[tuple[str, ...], bool]] = {
     "updates_per_step": (("train.updates_per_step",), False),
     "no_actor_bootstrap": (("train.actor_bootstrap",), True),
     "feed": (("sim.feed",), False),
+    "object_set": (("sim.object_set",), False),
 }
 """`gsctl train`'s options that are other names for configuration fields: parameter ->
 (the fields it sets, whether a given flag sets them false). Each is a setting like
@@ -138,6 +139,7 @@ def train(
     no_actor_bootstrap: Annotated[bool, flag("no_actor_bootstrap", "--no-actor-bootstrap")] = False,
     address: AddressOption = None,
     feed: Annotated[str | None, flag("feed")] = None,
+    object_set: Annotated[str | None, flag("object_set", "--object-set")] = None,
     settings: SetOption = None,
 ) -> None:
     """Train G&S (or the supervised baseline) in the simulated work cell."""

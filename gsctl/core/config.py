@@ -68,6 +68,34 @@ SETTLED_SCENES: tuple[str, ...] = (VPG_RANDOM,)
 VPG's protocol: an object the drop throws out before the first action is not one of the
 episode's `objects`. Elsewhere every object of the scene counts."""
 
+BLOCKS = "blocks"
+"""Object set of the paper's 10 shapes: the objects of every scene unless another is chosen."""
+
+OBJECT_SETS: tuple[str, ...] = (BLOCKS, "random", "daily", "mixed")
+"""What random clutter can be made of (`sim.object_set`; gsctl.scenes.object_sets, docs/novel.md):
+the 10 shapes, pybullet_data's procedural test objects, its household objects, or half
+blocks and half procedural training objects."""
+
+NOVEL_SETS: tuple[str, ...] = ("random", "daily")
+"""The object sets of objects no policy trains on (`gsctl test-novel`'s default)."""
+
+
+def clutter_category(object_set: str, density: str) -> str:
+    """The evaluation category of random clutter of `density` made of `object_set`: the
+    density itself for blocks (`min`), else `<set>-<density>` (`random-min`)."""
+    return density if object_set == BLOCKS else f"{object_set}-{density}"
+
+
+def clutter_of(category: str) -> tuple[str, str] | None:
+    """(object set, density) of a random-clutter category (`clutter_category`), or None."""
+    if category in DENSITIES:
+        return BLOCKS, category
+    object_set, _, density = category.rpartition("-")
+    if object_set in OBJECT_SETS and object_set != BLOCKS and density in DENSITIES:
+        return object_set, density
+    return None
+
+
 CATEGORIES: tuple[str, ...] = (*DENSITIES, COMPLICATED)
 """The categories of the paper's Table 1, in its order (`gsctl test-clutter`)."""
 
@@ -147,6 +175,9 @@ class SimConfig:
     """PyBullet constraint-solver iterations per step."""
     feed: str = "drop"
     """How a clutter enters: 'drop' spawns it over the workspace, 'belt' upstream on the belt."""
+    object_set: str = BLOCKS
+    """What random clutter is made of where no evaluation category names it (training's
+    clutter, resets without a scene): blocks, random, daily or mixed (docs/novel.md)."""
     belt_speed: float = 0.15
     """Conveyor surface speed while feeding, m/s."""
     drop_height: float = 0.12

@@ -20,7 +20,7 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-from gsctl.core.config import BACKBONES, FEEDS, METHODS, Config, ConfigError
+from gsctl.core.config import BACKBONES, FEEDS, METHODS, OBJECT_SETS, Config, ConfigError
 
 SECTIONS: tuple[str, ...] = ("workspace", "sim", "rewards", "model", "train", "eval")
 """The sections of a Config that `--set section.field=value` can name."""
@@ -56,6 +56,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "train.method": METHODS,
     "train.null_target": ("bootstrap", "reward"),
     "sim.feed": FEEDS,
+    "sim.object_set": OBJECT_SETS,
     "model.backbone": BACKBONES,
 }
 """Allowed values of the text fields that have a fixed set; `--set` checks them."""

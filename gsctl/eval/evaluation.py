@@ -35,9 +35,11 @@ from gsctl.agents.replay import Transition
 from gsctl.agents.rules import PAPER, parse_rules
 from gsctl.core.cluster import ray_session
 from gsctl.core.config import (
+    BLOCKS,
     COMPLICATED,
     DENSITIES,
     EVAL_DENSITIES,
+    OBJECT_SETS,
     PACKED,
     POLICIES,
     SCENARIO_SETS,
@@ -46,6 +48,8 @@ from gsctl.core.config import (
     Z95,
     Config,
     ConfigError,
+    clutter_category,
+    clutter_of,
 )
 from gsctl.core.errors import GsctlError
 from gsctl.core.presets import preset, with_feed
@@ -59,6 +63,7 @@ from gsctl.loop.rollout import (
     step_fields,
 )
 from gsctl.model.qnet import QNetwork
+from gsctl.scenes import object_sets
 from gsctl.scenes.scenarios import load_scenario, scenario_set_files, vpg_meshes
 from gsctl.scenes.shape_geometry import MESH, ObjectSpec, object_size
 from gsctl.sim.env import GraspSlideEnv
@@ -139,8 +144,9 @@ def plan_jobs(
 ) -> list[EpisodeJob]:
     """The episodes of an evaluation, in a fixed order.
 
-    Random densities (and `vpg-random`) get `episodes` episodes each. A scenario-set
-    category (gsctl.core.config.SCENARIO_SETS) runs its files: `complicated` cycles through
+    Random densities (of any object set: `min`, `random-min`; and `vpg-random`) get
+    `episodes` episodes each. A scenario-set category (gsctl.core.config.SCENARIO_SETS)
+    runs its files: `complicated` cycles through
     them for max(episodes, number of files) episodes so every file runs at least once;
     `vpg-hard` runs every file `episodes` times, round after round through the files.
     Each `--scenario` file gets `episodes` episodes.
@@ -163,7 +169,7 @@ def plan_jobs(
             for i in range(count):
                 path = files[i % len(files)]
                 jobs.append(EpisodeJob(density, str(path), i, episode_seed(seed, density, i)))
-        elif density in DENSITIES or density in (PACKED, VPG_RANDOM):
+        elif clutter_of(density) is not None or density in (PACKED, VPG_RANDOM):
             for i in range(episodes):
                 jobs.append(EpisodeJob(density, "", i, episode_seed(seed, density, i)))
         else:
@@ -179,21 +185,43 @@ def plan_jobs(
 
 
 def plan_evaluation(
-    densities: Sequence[str], scenarios: Sequence[Path], episodes: int, seed: int
+    densities: Sequence[str],
+    scenarios: Sequence[Path],
+    episodes: int,
+    seed: int,
+    object_set: str = BLOCKS,
 ) -> tuple[list[EpisodeJob], list[str]]:
     """The episodes and summary categories of an evaluation of densities and files.
 
-    Every scenario file (given, or of a scenario-set category such as `complicated`) and
-    every mesh of `vpg-random` is validated first, so a bad file stops the evaluation
-    before any episode runs.
+    Every scenario file (given, or of a scenario-set category such as `complicated`),
+    every mesh of `vpg-random` and every object of the object sets used is validated
+    first, so a bad file stops the evaluation before any episode runs.
+
+    Args:
+        densities: the categories (EVAL_DENSITIES, or clutter categories such as
+            `random-min`).
+        scenarios: scenario files.
+        episodes: episodes per category (`plan_jobs`).
+        seed: the evaluation seed.
+        object_set: what the random clutter densities (min, medium, max) are made of:
+            their categories become `clutter_category(object_set, density)`.
 
     Returns:
         The jobs (`plan_jobs`) and the categories of the summary, in order.
 
     Raises:
         ScenarioError: a scenario file or mesh that does not load.
-        EvaluationError: an unknown density.
+        MeshError: an object of an object set that cannot be read or fitted.
+        EvaluationError: an unknown density or object set.
     """
+    if object_set not in OBJECT_SETS:
+        raise EvaluationError(
+            f"unknown object set {object_set!r}; expected one of {', '.join(OBJECT_SETS)}"
+        )
+    densities = [clutter_category(object_set, d) if d in DENSITIES else d for d in densities]
+    clutter = [clutter_of(d) for d in densities]
+    for chosen in dict.fromkeys(found[0] for found in clutter if found is not None):
+        object_sets.object_set(chosen).check()
     for path in scenarios:
         load_scenario(path)
     set_files = {d: scenario_set_files(d) for d in densities if d in SCENARIO_SETS}
@@ -205,6 +233,26 @@ def plan_evaluation(
             object_size(ObjectSpec(MESH, (0.0, 0.0, 0.0), mesh=str(mesh)))
     jobs = plan_jobs(densities, scenarios, episodes, seed, set_files=set_files)
     return jobs, [*densities, *(["scenario"] if scenarios else [])]
+
+
+def plan_novel(
+    object_sets: Sequence[str], episodes: int, seed: int
+) -> tuple[list[EpisodeJob], list[str]]:
+    """The episodes and summary categories of `gsctl test-novel`: Table 1's densities (min,
+    medium, max) on each object set in turn, `episodes` each (`random-min`, ...).
+
+    Raises:
+        EvaluationError: an unknown object set.
+        MeshError: an object of a set that cannot be read or fitted.
+    """
+    for name in object_sets:
+        if name not in OBJECT_SETS:
+            raise EvaluationError(
+                f"--object-set: expected one of {', '.join(OBJECT_SETS)}, got {name!r}"
+            )
+    chosen = dict.fromkeys(object_sets)
+    return plan_evaluation([clutter_category(s, d) for s in chosen for d in DENSITIES], [],
+                           episodes, seed)  # fmt: skip
 
 
 def reset_options(job: EpisodeJob) -> dict[str, Any]:
@@ -242,6 +290,7 @@ def policy_spec(
     gui: bool = False,
     feed: str | None = None,
     settings: Sequence[str] = (),
+    object_set: str | None = None,
 ) -> PolicySpec:
     """The PolicySpec an evaluation command asks for.
 
@@ -259,6 +308,8 @@ def policy_spec(
             checkpoint's (learned) or the preset's.
         settings: `section.field=value` overrides of that configuration, applied last
             (a learned policy's `model` section is its checkpoint's and cannot be set).
+        object_set: `sim.object_set` of the evaluation (None: blocks, whatever set a
+            learned policy was trained on; `settings` may still set it).
 
     Raises:
         CheckpointError: the checkpoint is missing or unusable.
@@ -285,6 +336,11 @@ def policy_spec(
     if rules is not None:
         overrides["rules"] = parse_rules(rules).spec
     config = with_feed(config.with_overrides(eval=overrides), feed)
+    if object_set is not None:
+        config = with_settings(config, [(f"sim.object_set={object_set}", "--object-set")])
+    elif config.sim.object_set != BLOCKS:
+        # The objects are the evaluation's to choose, as its scenes are: not the training's.
+        config = config.with_overrides(sim={"object_set": BLOCKS})
     if gui:
         config = config.with_overrides(sim={"gui": True})
     for text in settings:

@@ -16,6 +16,10 @@ lowest point's height above the belt, default 0):
     mesh = "blocks/1.obj"          # relative to the scenario file
     position = [0.05, 0.08, 0.0]
     roll = -90.0                   # about x, then pitch about y, then yaw about z
+    [[objects]]
+    shape = "object"               # a novel object, made the blocks' size (docs/novel.md)
+    object = "daily/mug"           # random/NNN, daily/NAME, or a URDF or OBJ file
+    position = [-0.08, 0.0]
 
 `load_scenario` checks a file statically (no physics, no PyBullet); errors are
 `ScenarioError`s naming the file and the object; objects are numbered from 1 in
@@ -36,12 +40,20 @@ import numpy as np
 from gsctl.core.config import COMPLICATED, SCENARIO_SETS, WorkspaceConfig
 from gsctl.core.errors import GsctlError
 from gsctl.scenes.mesh_geometry import MeshError, load_mesh
+from gsctl.scenes.novel_objects import file_object
+from gsctl.scenes.object_sets import ObjectSetError, catalogue_object
 from gsctl.scenes.shape_geometry import MESH, SHAPE_NAMES, SHAPES, ObjectSpec, object_corners
 
 TOP_KEYS = ("name", "description", "objects")
 """Keys allowed at the top level of a scenario file."""
-OBJECT_KEYS = ("shape", "position", "yaw", "color", "roll", "pitch", "mesh")
-"""Keys allowed in an [[objects]] table (`mesh` only, and always, with shape "mesh")."""
+OBJECT_KEYS = ("shape", "position", "yaw", "color", "roll", "pitch", "mesh", "object")
+"""Keys allowed in an [[objects]] table (`mesh` only, and always, with shape "mesh";
+`object` only, and always, with shape "object")."""
+NOVEL = "object"
+"""Shape name, in a scenario file, of a novel object (gsctl.scenes.object_sets): its
+`object` key names it, and it becomes a MESH object of its prepared mesh."""
+OBJECT_FILE_SUFFIXES = (".urdf", ".obj")
+"""An `object` ending so is a file (relative to the scenario); else a catalogue name."""
 MAX_ABS_YAW = 360.0
 """Largest accepted |yaw|, |roll| and |pitch|, degrees."""
 ANGLE_KEYS = ("roll", "pitch", "yaw")
@@ -85,20 +97,28 @@ def _parse_object(where: str, index: int, table: Any, ws: WorkspaceConfig) -> Ob
         raise ScenarioError(
             f"{object_label(where, index, None)}: 'shape' must be a string, got {shape!r}"
         )
-    if shape not in SHAPES and shape != MESH:
+    if shape not in SHAPES and shape not in (MESH, NOVEL):
         raise ScenarioError(
             f"{object_label(where, index, shape)}: unknown shape {shape!r}; "
-            f"expected one of {', '.join(SHAPE_NAMES)} or {MESH}"
+            f"expected one of {', '.join(SHAPE_NAMES)}, {MESH} or {NOVEL}"
         )
-    mesh = table.get("mesh")
-    kind = f"{MESH} {mesh}" if shape == MESH and isinstance(mesh, str) else shape
+    named = table.get(shape) if shape in (MESH, NOVEL) else None
+    kind = f"{shape} {named}" if isinstance(named, str) else shape
     label = object_label(where, index, kind)
     unknown = sorted(set(table) - set(OBJECT_KEYS))
     if unknown:
         raise ScenarioError(
             f"{label}: unknown key(s) {', '.join(unknown)}; expected {', '.join(OBJECT_KEYS)}"
         )
-    mesh_path = _mesh_path(where, label, shape, table)
+    if shape != NOVEL and "object" in table:
+        raise ScenarioError(f"{label}: 'object' is only for shape = \"{NOVEL}\"")
+    if shape == NOVEL:
+        if "mesh" in table:
+            raise ScenarioError(f"{label}: 'mesh' is only for shape = \"{MESH}\"")
+        mesh_path = _novel_mesh(where, label, table)
+        shape = MESH
+    else:
+        mesh_path = _mesh_path(where, label, shape, table)
     if "position" not in table:
         raise ScenarioError(f"{label}: missing required key 'position' ([x, y] or [x, y, z])")
     position = table["position"]
@@ -172,6 +192,24 @@ def _mesh_path(where: str, label: str, shape: str, table: dict[str, Any]) -> str
     return str(path)
 
 
+def _novel_mesh(where: str, label: str, table: dict[str, Any]) -> str:
+    """The prepared mesh of a novel object: a catalogue name (`daily/mug`, `random/903`)
+    or a URDF or OBJ file relative to the scenario's folder, made the blocks' size."""
+    name = table.get("object")
+    if name is None:
+        raise ScenarioError(
+            f"{label}: missing required key 'object' (random/NNN, daily/NAME or a file)"
+        )
+    if not isinstance(name, str) or not name.strip():
+        raise ScenarioError(f"{label}: 'object' must be a name or a file, got {name!r}")
+    try:
+        if name.lower().endswith(OBJECT_FILE_SUFFIXES):
+            return file_object(Path(where).parent / name).prepare()
+        return catalogue_object(name).prepare()
+    except (MeshError, ObjectSetError) as error:
+        raise ScenarioError(f"{label}: {error}") from None
+
+
 def load_scenario(path: str | Path, ws: WorkspaceConfig | None = None) -> Scenario:
     """Read and statically validate one scenario file.
 
@@ -182,8 +220,9 @@ def load_scenario(path: str | Path, ws: WorkspaceConfig | None = None) -> Scenar
     Raises:
         ScenarioError: unreadable or not TOML, missing or unknown keys, no objects,
             unknown shapes, ill-formed position / angles / colour, a mesh file that is
-            missing, not OBJ or without faces, footprint outside the workspace. The message
-            names the file and the object.
+            missing, not OBJ or without faces, a novel object that is unknown, cannot
+            be read or that no scale makes graspable, footprint outside the workspace.
+            The message names the file and the object.
     """
     ws = ws or WorkspaceConfig()
     where = str(path)

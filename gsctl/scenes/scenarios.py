@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from gsctl.core.config import (
+    BLOCKS,
     DENSITIES,
     SCENARIO_SETS,
     VPG_OBJECTS,
@@ -27,6 +28,7 @@ from gsctl.core.config import (
     WorkspaceConfig,
 )
 from gsctl.scenes.mesh_geometry import DECOMPOSITION_SUFFIX, MeshError
+from gsctl.scenes.object_sets import ObjectSet, object_set
 from gsctl.scenes.scenario_files import (
     MAX_ABS_YAW,
     OBJECT_KEYS,
@@ -178,41 +180,50 @@ class _Pile:
 
 
 def random_clutter(
-    rng: np.random.Generator, n: int, ws: WorkspaceConfig, sim: SimConfig
+    rng: np.random.Generator,
+    n: int,
+    ws: WorkspaceConfig,
+    sim: SimConfig,
+    objects: ObjectSet | None = None,
 ) -> list[ObjectSpec]:
     """`n` random objects to drop into the workspace as a pile.
 
-    Shapes are uniform over the 10 kinds, yaws uniform in [0, 360) degrees, colours
-    spread over hues. Each object is dropped from sim.drop_height, or sim.drop_spacing
-    above the top of the highest earlier object whose footprint it overlaps, so no two
-    objects start interpenetrating and the later ones fall onto the earlier ones. Its
-    footprint centre is the lowest-drop one of DROP_CANDIDATES positions uniform in the
-    central square of half side sim.clutter_region * ws.half (and inside the workspace):
-    a small `n` spreads over the centre, a large one (25-30) piles up there without
-    towers so tall that their falls throw objects out of the workspace.
+    Each object is what `objects` draws (blocks: shapes uniform over the 10 kinds, yaws
+    uniform in [0, 360) degrees); colours spread over hues. Each object is dropped from
+    sim.drop_height, or sim.drop_spacing above the top of the highest earlier object whose
+    footprint it overlaps, so no two objects start interpenetrating and the later ones
+    fall onto the earlier ones. Its footprint centre is the lowest-drop one of
+    DROP_CANDIDATES positions uniform in the central square of half side
+    sim.clutter_region * ws.half (and inside the workspace): a small `n` spreads over the
+    centre, a large one (25-30) piles up there without towers so tall that their falls
+    throw objects out of the workspace.
 
     Args:
         rng: the only source of randomness (same state, same clutter).
         n: number of objects (>= 0).
+        objects: the object set (default the blocks, gsctl.scenes.object_sets).
 
     Returns:
         The specs, in drop order (lowest first).
+
+    Raises:
+        ScenarioError: a negative count.
+        MeshError: a novel object whose mesh cannot be read or fitted.
     """
     if n < 0:
         raise ScenarioError(f"random clutter: object count must be >= 0, got {n}")
+    chosen = objects if objects is not None else object_set(BLOCKS)
     pile = _Pile(ws, sim)
     first_hue = rng.random()
     specs = []
     for k in range(n):
-        shape = SHAPE_NAMES[int(rng.integers(len(SHAPE_NAMES)))]
-        yaw = float(rng.uniform(0.0, 360.0))
-        info = SHAPES[shape]
-        radius = math.hypot(*info.footprint) / 2.0
+        spec = chosen.draw(rng)
+        fx, fy, height = object_size(spec)
         x, y, z = pile.drop(
-            rng, radius, info.height, functools.partial(footprint_corners, shape, yaw_deg=yaw)
+            rng, math.hypot(fx, fy) / 2.0, height, functools.partial(object_corners, spec)
         )
         color = _clutter_color(first_hue, k, rng)
-        specs.append(ObjectSpec(shape=shape, position=(x, y, z), yaw=yaw, color=color))
+        specs.append(dataclasses.replace(spec, position=(x, y, z), color=color))
     return specs
 
 

@@ -33,15 +33,18 @@ from gymnasium.utils import seeding
 
 from gsctl.core.actions import GRASP, Action, Outcome, pixel_to_xy, reward
 from gsctl.core.config import (
+    BLOCKS,
     PACKED,
     SCENARIO_SETS,
     VPG_RANDOM,
     Config,
     ConfigError,
+    clutter_of,
     rotation_yaw_rad,
 )
 from gsctl.core.errors import GsctlError
 from gsctl.scenes import scenarios
+from gsctl.scenes.object_sets import object_set
 from gsctl.sim.cell import Cell
 from gsctl.sim.primitives import grasp, slide
 from gsctl.sim.shapes import ObjectSpec
@@ -129,11 +132,14 @@ class GraspSlideEnv(gym.Env):
         if options.get("density") in (*SCENARIO_SETS, VPG_RANDOM):
             # A drawn file of a scenario set (complicated, vpg-hard), or VPG's clutter.
             return scenarios.category_scene(rng, options["density"], ws, sim)
+        chosen = sim.object_set
         if "density" in options:
-            count = scenarios.density_objects(rng, options["density"])
+            # `min` is clutter of blocks, `random-min` of the random set (clutter_category).
+            chosen, density = clutter_of(options["density"]) or (BLOCKS, options["density"])
+            count = scenarios.density_objects(rng, density)
         else:
             count = int(options.get("objects", self.config.train.objects))
-        return scenarios.random_clutter(rng, count, ws, sim)
+        return scenarios.random_clutter(rng, count, ws, sim, object_set(chosen))
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -146,10 +152,12 @@ class GraspSlideEnv(gym.Env):
                 constructor's seed until a reset gives one).
             options: at most one of {"scenario": path}, {"objects": N}, {"density": name}
                 ("min", "medium", "max", "complicated", "packed": see
-                scenarios.packed_layout, "vpg-hard", "vpg-random": see docs/vpg.md),
+                scenarios.packed_layout, "vpg-hard", "vpg-random": see docs/vpg.md, or
+                a density of another object set, "random-min", ...: docs/novel.md),
                 {"specs": [ObjectSpec, ...]};
                 none (or {}): the environment's `options`, else a random clutter of
-                config.train.objects.
+                config.train.objects. Clutter of N objects (or none) is made of
+                config.sim.object_set; "min", "medium" and "max" are always blocks.
 
         Returns:
             (observation, info); info has the same keys as `step`'s, its "reason" empty

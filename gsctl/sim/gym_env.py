@@ -18,7 +18,7 @@ from numbers import Integral
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gsctl.core.config import EVAL_DENSITIES, FEEDS, PRESETS, Config, ConfigError
+from gsctl.core.config import EVAL_DENSITIES, FEEDS, PRESETS, Config, ConfigError, clutter_of
 from gsctl.core.presets import preset as preset_config
 from gsctl.core.presets import with_feed
 
@@ -62,7 +62,9 @@ def make_env(
         density: scene of every reset given no options: one of EVAL_DENSITIES ("min",
             "medium", "max": random clutter of 6-10, 15-20, 25-30 objects; "complicated": a
             random file of scenarios/complicated/; "packed": a packed grid; "vpg-hard": a
-            random one of VPG's test cases; "vpg-random": 30 of VPG's blocks, docs/vpg.md).
+            random one of VPG's test cases; "vpg-random": 30 of VPG's blocks, docs/vpg.md),
+            or a density of another object set ("random-min", "daily-max", ...,
+            docs/novel.md).
         objects: instead, random clutter of this many objects.
         scenario: instead, this scenario TOML file.
         seed: seed of the resets given no seed.
@@ -101,9 +103,10 @@ def _scene_options(
     if len(given) > 1:
         raise ConfigError(f"{' and '.join(given)}: give at most one scene")
     if density is not None:
-        if density not in EVAL_DENSITIES:
+        if density not in EVAL_DENSITIES and clutter_of(density) is None:
             raise ConfigError(
                 f"density: unknown density {density!r}; expected one of {', '.join(EVAL_DENSITIES)}"
+                " or a density of another object set (random-min, ...)"
             )
         return {"density": density}
     if objects is not None:

@@ -22,10 +22,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from gsctl.core.config import SimConfig, WorkspaceConfig
+from gsctl.core.config import Config, SimConfig, WorkspaceConfig
 from gsctl.scenes.scenario_files import Scenario, ScenarioError, load_scenario, object_label
 from gsctl.sim.bullet import p
 from gsctl.sim.cell import Cell
+from gsctl.sim.env import GraspSlideEnv
 from gsctl.sim.shapes import ObjectSpec
 
 PANEL_PIXELS = 320
@@ -129,15 +130,44 @@ def _height_panel(height: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
+def cell_picture(cell: Cell, sim: SimConfig) -> np.ndarray:
+    """(H, W, 3) RGB picture of a cell's scene: left to right, the perspective camera's
+    view, the colour heightmap and the height heightmap, which maps
+    0..max(height, MIN_HEIGHT_SCALE) metres onto the viridis colour map. The heightmaps
+    are the observation a decision would see."""
+    color, height = cell.observe()
+    width = round(PANEL_PIXELS * sim.perspective_resolution[0] / sim.perspective_resolution[1])
+    view = cell.sensor.perspective_image(width, PANEL_PIXELS)
+    size = (PANEL_PIXELS, PANEL_PIXELS)
+    panels = [
+        view,
+        cv2.resize(color, size, interpolation=cv2.INTER_NEAREST),
+        cv2.resize(_height_panel(height), size, interpolation=cv2.INTER_NEAREST),
+    ]
+    gap = np.full((PANEL_PIXELS, PANEL_GAP, 3), 255, dtype=np.uint8)
+    return np.concatenate([panels[0], gap, panels[1], gap, panels[2]], axis=1)
+
+
+def write_picture(picture: np.ndarray, out_png: str | Path) -> None:
+    """Write an RGB picture as PNG (its folder is created).
+
+    Raises:
+        ScenarioError: the picture cannot be written.
+    """
+    out = Path(out_png)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        written = cv2.imwrite(str(out), cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+    except (OSError, cv2.error) as error:
+        raise ScenarioError(f"{out}: cannot write the picture: {error}") from None
+    if not written:
+        raise ScenarioError(f"{out}: cannot write the picture (unsupported extension or path)")
+
+
 def render_scenario(
     path: str | Path, out_png: str | Path, ws: WorkspaceConfig, sim: SimConfig
 ) -> None:
-    """Settle a scenario as `check_scenario` does and write a picture of it.
-
-    The picture shows, left to right: the perspective camera's view, the colour
-    heightmap and the height heightmap, which maps 0..max(height, MIN_HEIGHT_SCALE)
-    metres onto the viridis colour map. The heightmaps are the observation an episode
-    on this file starts from.
+    """Settle a scenario as `check_scenario` does and write a picture of it (`cell_picture`).
 
     Args:
         path: the scenario TOML file.
@@ -150,22 +180,33 @@ def render_scenario(
     """
     scenario = load_scenario(path, ws)
     with settled_cell(scenario, ws, sim) as cell:
-        color, height = cell.observe()
-        width = round(PANEL_PIXELS * sim.perspective_resolution[0] / sim.perspective_resolution[1])
-        view = cell.sensor.perspective_image(width, PANEL_PIXELS)
-    size = (PANEL_PIXELS, PANEL_PIXELS)
-    panels = [
-        view,
-        cv2.resize(color, size, interpolation=cv2.INTER_NEAREST),
-        cv2.resize(_height_panel(height), size, interpolation=cv2.INTER_NEAREST),
-    ]
-    gap = np.full((PANEL_PIXELS, PANEL_GAP, 3), 255, dtype=np.uint8)
-    picture = np.concatenate([panels[0], gap, panels[1], gap, panels[2]], axis=1)
-    out = Path(out_png)
+        picture = cell_picture(cell, sim)
+    write_picture(picture, out_png)
+
+
+def render_category(config: Config, category: str, seed: int, out_png: str | Path) -> int:
+    """Write a picture (`cell_picture`) of the scene an episode of `category` starts from
+    when its scene seed is `seed`: built, fed in and settled by the environment's reset.
+
+    Args:
+        config: the environment's configuration.
+        category: what `GraspSlideEnv.reset` takes as a density (`min`, `random-min`, ...).
+        seed: the scene seed.
+        out_png: picture to write.
+
+    Returns:
+        The objects in the workspace.
+
+    Raises:
+        GsctlError: an unknown category, a mesh that cannot be used, a jammed feed, or a
+            picture that cannot be written.
+    """
+    env = GraspSlideEnv(config)
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        written = cv2.imwrite(str(out), cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
-    except (OSError, cv2.error) as error:
-        raise ScenarioError(f"{out}: cannot write the picture: {error}") from None
-    if not written:
-        raise ScenarioError(f"{out}: cannot write the picture (unsupported extension or path)")
+        env.reset(seed=seed, options={"density": category})
+        picture = cell_picture(env.cell, config.sim)
+        objects = len(env.cell.objects())
+    finally:
+        env.close()
+    write_picture(picture, out_png)
+    return objects

@@ -177,8 +177,8 @@ def ship_checkpoint(
         measured = parse_rules(evaluation["rules"], f"{results}/run.json: rules").spec
         if measured != shipped_rules:
             raise GsctlError(
-                f"--results: {results} was measured with rules {measured}, "
-                f"the shipped policy carries {shipped_rules} (see --rules)"
+                f"--results: {results} was measured with rules {parse_rules(measured).name}, "
+                f"the shipped policy carries {parse_rules(shipped_rules).name} (see --rules)"
             )
         evaluation["rules"] = measured
     data["config"] = shipped_config.to_dict()
