@@ -84,7 +84,7 @@ def flag_settings(values: dict[str, Any]) -> list[Setting]:
     settings: list[Setting] = []
     for parameter, (keys, negate) in FLAGS.items():
         value = values[parameter]
-        if value is None or (negate and not value) or (value is False):
+        if value is None or value is False:  # not given (a flag given is True)
             continue
         if negate:
             value = False

@@ -38,7 +38,7 @@ from gsctl.eval.evaluation import (
     policy_rules,
     summarize,
 )
-from gsctl.loop.rollout import EpisodeHook
+from gsctl.loop.rollout import EpisodeHook, rates
 
 UNFINISHED = "unfinished.json"
 """In an evaluation folder: what the evaluation in progress plays (`run_stamp`, the jobs,
@@ -295,11 +295,8 @@ def _typed_row(row: Mapping[str, str]) -> dict[str, Any]:
     for key in _FLOAT_COLUMNS:
         typed[key] = math.nan if row[key] == "" else float(row[key])
     typed["completed"] = row["completed"] == "1"
-    objects, actions, placed = typed["objects"], typed["actions"], typed["placed"]
-    grasps, held = typed["grasps"], typed["grasp_successes"]
-    typed["success_rate"] = placed / actions if actions else 0.0
-    typed["grasp_success"] = held / grasps if grasps else math.nan
-    typed["action_efficiency"] = objects / actions if typed["completed"] and actions else math.nan
+    counts = ("objects", "placed", "actions", "grasps", "grasp_successes", "completed")
+    typed.update(rates(*(typed[key] for key in counts)))
     return typed
 
 

@@ -265,6 +265,16 @@ def episode_metrics(objects: int, outcomes: Sequence[Outcome]) -> dict[str, Any]
         "slides": slides,
         "slide_changes": slide_changes,
         "completed": completed,
+        **rates(objects, placed, actions, grasps, grasp_successes, completed),
+    }
+
+
+def rates(
+    objects: int, placed: int, actions: int, grasps: int, grasp_successes: int, completed: bool
+) -> dict[str, float]:
+    """success_rate, grasp_success (NaN without grasps) and action_efficiency (NaN unless
+    completed) from an episode's counts: the one definition of each (docs/formats.md)."""
+    return {
         "success_rate": placed / actions if actions else 0.0,
         "grasp_success": grasp_successes / grasps if grasps else math.nan,
         "action_efficiency": objects / actions if completed and actions else math.nan,
