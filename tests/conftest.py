@@ -128,3 +128,58 @@ def transition_chain() -> Callable[[int], list[Any]]:
         ]
 
     return chain
+
+
+def _box_heightmaps(pixels: int, seed: int, batch: int | None = None) -> tuple[Any, Any]:
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    shape = (pixels, pixels) if batch is None else (batch, pixels, pixels)
+    color = np.full((*shape, 3), 30, np.uint8)
+    height = np.zeros(shape, np.float32)
+    for _ in range(6):
+        r, c = rng.integers(0, pixels - pixels // 4, 2)
+        size = rng.integers(pixels // 10 + 1, pixels // 4, 2)
+        height[..., r : r + size[0], c : c + size[1]] = rng.uniform(0.02, 0.1)
+        color[..., r : r + size[0], c : c + size[1], :] = rng.integers(0, 256, 3)
+    return color, height
+
+
+@pytest.fixture(scope="session")
+def heightmaps() -> Callable[..., tuple[Any, Any]]:
+    """`heightmaps(pixels, seed, batch=None) -> (color, height)`: six random boxes on the belt.
+
+    Colour (.., H, W, 3) uint8 and height (.., H, W) float32 metres, the same for the same
+    seed; `batch` adds a leading axis of that many scenes drawn together.
+    """
+    return _box_heightmaps
+
+
+@pytest.fixture(scope="module")
+def ur5_world() -> Iterator[tuple[int, Any]]:
+    """(client, robot): a DIRECT PyBullet world with the work cell's gravity, time step and
+    solver iterations and a UR5 with its gripper, nothing else; one per test module."""
+    import pybullet as p
+
+    from gsctl.core.config import SimConfig, WorkspaceConfig
+    from gsctl.sim.cell import GRAVITY
+    from gsctl.sim.ur5 import Robot
+
+    sim = SimConfig()
+    client = p.connect(p.DIRECT)
+    p.setGravity(0, 0, GRAVITY, physicsClientId=client)
+    p.setTimeStep(sim.time_step, physicsClientId=client)
+    p.setPhysicsEngineParameter(numSolverIterations=sim.solver_iterations, physicsClientId=client)
+    yield client, Robot(client, sim, WorkspaceConfig())
+    p.disconnect(physicsClientId=client)
+
+
+@pytest.fixture
+def robot(ur5_world: tuple[int, Any]) -> Any:
+    """The module's UR5 at its home configuration with the gripper fully open."""
+    from gsctl.sim.gripper import MAX_OPENING
+
+    _, robot = ur5_world
+    robot.reset_q(robot.home_q)
+    robot.gripper.set_opening(MAX_OPENING)
+    return robot

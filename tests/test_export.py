@@ -52,23 +52,24 @@ def exported(checkpoint: Path, tmp_path_factory: pytest.TempPathFactory) -> tupl
     return out, export_checkpoint(checkpoint, "torchscript", out)
 
 
-def heightmaps(pixels: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Random heightmaps unlike the export's own sample, with a NaN hole in the heights."""
-    color, height = sample_heightmaps(pixels, seed=seed)
+def with_hole(color: np.ndarray, height: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The heightmaps with a NaN hole in the heights (the export must handle missing depth)."""
     height = height.copy()
     height[0, :3] = np.nan
     return color, height
 
 
 @pytest.mark.filterwarnings("ignore:`torch.jit.load` is deprecated:DeprecationWarning")
-def test_torchscript_matches_pytorch(checkpoint: Path, exported: tuple[Path, Path]) -> None:
+def test_torchscript_matches_pytorch(
+    checkpoint: Path, exported: tuple[Path, Path], heightmaps
+) -> None:
     out, written = exported
     assert written == manifest_path(out) and written.is_file() and out.is_file()
     _, qnet = load_learned(str(checkpoint))
     model = torch.jit.load(str(out))
     pixels = smoke().workspace.pixels
     for seed in (11, 12):
-        color, height = heightmaps(pixels, seed)
+        color, height = with_hole(*heightmaps(pixels, seed))
         expected = qnet.q_maps(color, height)
         with torch.inference_mode():
             got = model(torch.from_numpy(color), torch.from_numpy(height)).numpy()
@@ -76,7 +77,7 @@ def test_torchscript_matches_pytorch(checkpoint: Path, exported: tuple[Path, Pat
         assert np.max(np.abs(got - expected)) < TOLERANCE
         assert argmax_action(got)[:4] == argmax_action(expected)[:4]
     # Not a constant network: different inputs give different maps.
-    assert np.max(np.abs(got - qnet.q_maps(*heightmaps(pixels, 14)))) > TOLERANCE
+    assert np.max(np.abs(got - qnet.q_maps(*with_hole(*heightmaps(pixels, 14))))) > TOLERANCE
 
 
 def test_manifest_describes_the_model(exported: tuple[Path, Path]) -> None:
@@ -115,13 +116,13 @@ def test_manifest_describes_the_model(exported: tuple[Path, Path]) -> None:
         assert (x, y) == pytest.approx(pixel_to_xy(row, col, ws))
 
 
-def test_onnx_matches_pytorch(checkpoint: Path, tmp_path: Path) -> None:
+def test_onnx_matches_pytorch(checkpoint: Path, tmp_path: Path, heightmaps) -> None:
     pytest.importorskip("onnx")
     pytest.importorskip("onnxruntime")
     out = tmp_path / "model.onnx"
     export_checkpoint(checkpoint, "onnx", out)
     _, qnet = load_learned(str(checkpoint))
-    color, height = heightmaps(smoke().workspace.pixels, 21)
+    color, height = with_hole(*heightmaps(smoke().workspace.pixels, 21))
     expected = qnet.q_maps(color, height)
     got = run_onnx(out, color, height)
     assert np.max(np.abs(got - expected)) < TOLERANCE

@@ -10,7 +10,6 @@ import pytest
 
 from gsctl.core.config import SimConfig, WorkspaceConfig
 from gsctl.sim.gripper import MAX_OPENING, TOOL_LENGTH
-from gsctl.sim.ur5 import Robot
 
 SIM = SimConfig()
 WS = WorkspaceConfig()
@@ -24,11 +23,9 @@ pytestmark = pytest.mark.slow  # every test drives the gripper in a PyBullet wor
 
 
 @pytest.fixture(scope="module")
-def world():
-    client = p.connect(p.DIRECT)
-    p.setGravity(0, 0, -9.81, physicsClientId=client)
-    p.setTimeStep(SIM.time_step, physicsClientId=client)
-    p.setPhysicsEngineParameter(numSolverIterations=SIM.solver_iterations, physicsClientId=client)
+def world(ur5_world):
+    """(client, robot, plane): the UR5 world with a box under the workspace to grasp on."""
+    client, robot = ur5_world
     ox, oy, _ = WS.origin_world
     plane = p.createMultiBody(
         0,
@@ -38,17 +35,7 @@ def world():
         basePosition=[ox, oy, BELT_Z - 0.05],
         physicsClientId=client,
     )
-    robot = Robot(client, SIM, WS)
-    yield client, robot, plane
-    p.disconnect(physicsClientId=client)
-
-
-@pytest.fixture
-def robot(world):
-    _, robot, _ = world
-    robot.reset_q(robot.home_q)
-    robot.gripper.set_opening(MAX_OPENING)
-    return robot
+    return client, robot, plane
 
 
 def _step(client: int):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -22,20 +23,6 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 
 def small_model(**changes) -> ModelConfig:
     return dataclasses.replace(smoke().model, **changes)
-
-
-def heightmaps(pixels: int, seed: int, batch: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Random box scenes: colour (.., H, W, 3) uint8 and height (.., H, W) float32 metres."""
-    rng = np.random.default_rng(seed)
-    shape = (pixels, pixels) if batch is None else (batch, pixels, pixels)
-    color = np.full((*shape, 3), 30, np.uint8)
-    height = np.zeros(shape, np.float32)
-    for _ in range(6):
-        r, c = rng.integers(0, pixels - pixels // 4, 2)
-        size = rng.integers(pixels // 10 + 1, pixels // 4, 2)
-        height[..., r : r + size[0], c : c + size[1]] = rng.uniform(0.02, 0.1)
-        color[..., r : r + size[0], c : c + size[1], :] = rng.integers(0, 256, 3)
-    return color, height
 
 
 def image_with_pixel(pixels: int, row: int, col: int) -> torch.Tensor:
@@ -134,7 +121,7 @@ def test_padded_size_holds_the_diagonal_and_is_a_stride_multiple() -> None:
 # --- shapes ------------------------------------------------------------------------------------
 
 
-def check_shapes(model: ModelConfig, pixels: int) -> None:
+def check_shapes(model: ModelConfig, pixels: int, heightmaps: Callable) -> None:
     net = QNetwork(model, pixels).eval()
     color, height = heightmaps(pixels, 0)
     q = net.q_maps(color, height)
@@ -147,26 +134,26 @@ def check_shapes(model: ModelConfig, pixels: int) -> None:
     assert maps.shape == (2, pixels, pixels)
 
 
-def test_smoke_and_lite_shapes() -> None:
+def test_smoke_and_lite_shapes(heightmaps) -> None:
     for cfg in (smoke(), lite()):
-        check_shapes(cfg.model, cfg.workspace.pixels)
+        check_shapes(cfg.model, cfg.workspace.pixels, heightmaps)
 
 
-def test_paper_shapes_at_a_small_pixel_count() -> None:
-    check_shapes(dataclasses.replace(paper().model, rotations=2), 32)
+def test_paper_shapes_at_a_small_pixel_count(heightmaps) -> None:
+    check_shapes(dataclasses.replace(paper().model, rotations=2), 32, heightmaps)
 
 
 @pytest.mark.slow
-def test_paper_shapes_at_full_size() -> None:
+def test_paper_shapes_at_full_size(heightmaps) -> None:
     cfg = paper()
     # One dimension at a time (224 px with two rotations, all 16 rotations at 64 px): both at
     # once is a whole paper decision (9.6 s in `gsctl bench` on the Xeon) through the same code.
-    check_shapes(dataclasses.replace(cfg.model, rotations=2), cfg.workspace.pixels)
-    check_shapes(cfg.model, 64)
-    check_shapes(dataclasses.replace(cfg.model, backbone="resnet101", rotations=2), 64)
+    check_shapes(dataclasses.replace(cfg.model, rotations=2), cfg.workspace.pixels, heightmaps)
+    check_shapes(cfg.model, 64, heightmaps)
+    check_shapes(dataclasses.replace(cfg.model, backbone="resnet101", rotations=2), 64, heightmaps)
 
 
-def test_no_depth_uses_one_trunk() -> None:
+def test_no_depth_uses_one_trunk(heightmaps) -> None:
     with_depth = QNetwork(small_model(), 32)
     without = QNetwork(small_model(depth=False), 32).eval()
     assert without.fcn(0).depth_trunk is None
@@ -230,7 +217,7 @@ def test_argmax_action_equals_brute_force() -> None:
         argmax_action(np.zeros((3, 2, 2)))
 
 
-def test_forward_equals_the_per_rotation_loop() -> None:
+def test_forward_equals_the_per_rotation_loop(heightmaps) -> None:
     torch.manual_seed(0)
     net = QNetwork(small_model(rotations=8), 32).eval()
     c, h = net.preprocess(*heightmaps(32, 3, batch=2))
@@ -242,7 +229,7 @@ def test_forward_equals_the_per_rotation_loop() -> None:
     assert not torch.allclose(batched[:, 0], batched[:, 1]), "FCNs must have separate weights"
 
 
-def test_q_at_equals_the_forward_maps_it_selects() -> None:
+def test_q_at_equals_the_forward_maps_it_selects(heightmaps) -> None:
     torch.manual_seed(1)
     net = QNetwork(small_model(rotations=4), 32).eval()
     c, h = net.preprocess(*heightmaps(32, 4, batch=3))
@@ -259,7 +246,7 @@ def test_q_at_equals_the_forward_maps_it_selects() -> None:
 
 
 @pytest.mark.parametrize("memory_efficient", [False, True])
-def test_gradient_reaches_only_the_executed_fcn(memory_efficient: bool) -> None:
+def test_gradient_reaches_only_the_executed_fcn(memory_efficient: bool, heightmaps) -> None:
     net = QNetwork(small_model(memory_efficient=memory_efficient), 32).train()
     c, h = net.preprocess(*heightmaps(32, 5))
     q = net.q_at(c, h, torch.tensor([1]), torch.tensor([2]))
@@ -272,7 +259,7 @@ def test_gradient_reaches_only_the_executed_fcn(memory_efficient: bool) -> None:
     assert all(p.grad is not None for p in trunk.parameters())
 
 
-def test_full_forward_gradient_at_one_map_stays_in_its_fcn() -> None:
+def test_full_forward_gradient_at_one_map_stays_in_its_fcn(heightmaps) -> None:
     net = QNetwork(small_model(), 32).train()
     c, h = net.preprocess(*heightmaps(32, 6))
     q = net(c, h)
@@ -283,7 +270,7 @@ def test_full_forward_gradient_at_one_map_stays_in_its_fcn() -> None:
     assert any(p.grad is not None and p.grad.any() for p in net.fcns["right_slide"].parameters())
 
 
-def test_memory_efficient_q_at_matches_standard() -> None:
+def test_memory_efficient_q_at_matches_standard(heightmaps) -> None:
     torch.manual_seed(2)
     standard = QNetwork(small_model(memory_efficient=False), 32).train()
     efficient = QNetwork(small_model(memory_efficient=True), 32).train()
@@ -304,7 +291,7 @@ def test_memory_efficient_q_at_matches_standard() -> None:
     assert compared >= len(list(standard.fcns["grasp"].parameters()))
 
 
-def test_q_maps_is_inference_only_and_keeps_the_mode() -> None:
+def test_q_maps_is_inference_only_and_keeps_the_mode(heightmaps) -> None:
     net = QNetwork(small_model(), 32).eval()
     color, height = heightmaps(32, 8)
     first = net.q_maps(color, height)
@@ -315,7 +302,7 @@ def test_q_maps_is_inference_only_and_keeps_the_mode() -> None:
     np.testing.assert_allclose(batched[0], first, atol=1e-5)
 
 
-def test_bf16_autocast_runs_the_same_network() -> None:
+def test_bf16_autocast_runs_the_same_network(heightmaps) -> None:
     """bf16 is off in every preset: it moved lite Q maps by more than 1e-2 (see ModelConfig.bf16).
 
     With the option on, q_maps still returns float32 maps strongly correlated with fp32.
@@ -331,7 +318,7 @@ def test_bf16_autocast_runs_the_same_network() -> None:
     assert np.corrcoef(a.ravel(), b.ravel())[0, 1] > 0.95
 
 
-def test_channels_last_does_not_change_the_maps() -> None:
+def test_channels_last_does_not_change_the_maps(heightmaps) -> None:
     torch.manual_seed(4)
     a = QNetwork(small_model(channels_last=False), 32).eval()
     b = QNetwork(small_model(channels_last=True), 32).eval()
@@ -359,7 +346,7 @@ def test_pretrained_file_loads_into_every_trunk(tmp_path) -> None:
 
 
 @pytest.mark.parametrize("backbone", ["dense_lite", "res_lite"])
-def test_folded_batch_norm_gives_the_same_maps_and_action(backbone: str) -> None:
+def test_folded_batch_norm_gives_the_same_maps_and_action(backbone: str, heightmaps) -> None:
     torch.manual_seed(6)
     net = QNetwork(small_model(backbone=backbone, width=8), 32)
     net.train()
@@ -378,7 +365,7 @@ def test_folded_batch_norm_gives_the_same_maps_and_action(backbone: str) -> None
         assert argmax_action(folded)[:4] == argmax_action(plain)[:4]
 
 
-def test_folding_leaves_training_mode_alone() -> None:
+def test_folding_leaves_training_mode_alone(heightmaps) -> None:
     torch.manual_seed(7)
     a = QNetwork(small_model(fold_bn=True), 32).train()
     b = QNetwork(small_model(fold_bn=False), 32).train()

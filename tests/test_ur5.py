@@ -11,10 +11,8 @@ import pybullet as p
 import pytest
 
 from gsctl.core.config import SimConfig, WorkspaceConfig
-from gsctl.sim.cell import GRAVITY
 from gsctl.sim.gripper import FINGER_JOINTS
 from gsctl.sim.kinematics import DH, JOINT_LIMITS, JOINT_SPEEDS, PRACTICAL_LIMITS, fk, ik, nearest
-from gsctl.sim.ur5 import Robot
 from gsctl.sim.urdf import ARM_JOINTS, robot_urdf, write_robot_urdf
 
 SIM = SimConfig()
@@ -28,23 +26,6 @@ def _rotation_angle(a: np.ndarray, b: np.ndarray) -> float:
     """Angle of the rotation taking orientation a to orientation b, radians."""
     cos = (np.trace(a.T @ b) - 1.0) / 2.0
     return math.acos(max(-1.0, min(1.0, cos)))
-
-
-@pytest.fixture(scope="module")
-def world():
-    client = p.connect(p.DIRECT)
-    p.setGravity(0, 0, GRAVITY, physicsClientId=client)
-    p.setTimeStep(SIM.time_step, physicsClientId=client)
-    robot = Robot(client, SIM, WS)
-    yield client, robot
-    p.disconnect(physicsClientId=client)
-
-
-@pytest.fixture
-def robot(world):
-    client, robot = world
-    robot.reset_q(robot.home_q)
-    return robot
 
 
 def _stepper(client: int, log: list | None = None, probe=None):
@@ -64,8 +45,8 @@ def test_fk_at_zero_is_the_stretched_arm():
 
 
 @pytest.mark.slow
-def test_pybullet_flange_matches_dh_fk(world):
-    client, robot = world
+def test_pybullet_flange_matches_dh_fk(ur5_world):
+    client, robot = ur5_world
     rng = np.random.default_rng(0)
     for _ in range(50):
         q = rng.uniform(-math.pi, math.pi, 6)
@@ -192,8 +173,8 @@ def test_joint_and_link_indices(robot):
 
 
 @pytest.mark.slow
-def test_move_joints_reaches_the_goal_at_the_scaled_rated_speed(world, robot):
-    client, _ = world
+def test_move_joints_reaches_the_goal_at_the_scaled_rated_speed(ur5_world, robot):
+    client, _ = ur5_world
     goal = robot.ik_tool(np.asarray(WS.origin_world) + [0.0, 0.0, 0.15], 0.0)
     speeds: list[np.ndarray] = []
     step = _stepper(client, speeds, robot.qd)
@@ -207,15 +188,15 @@ def test_move_joints_reaches_the_goal_at_the_scaled_rated_speed(world, robot):
 
 
 @pytest.mark.slow
-def test_move_joints_reports_failure_when_out_of_steps(world, robot):
-    client, _ = world
+def test_move_joints_reports_failure_when_out_of_steps(ur5_world, robot):
+    client, _ = ur5_world
     goal = robot.home_q + np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     assert not robot.move_joints(goal, _stepper(client), 20)
 
 
 @pytest.mark.slow
-def test_move_linear_follows_a_straight_line(world, robot):
-    client, _ = world
+def test_move_linear_follows_a_straight_line(ur5_world, robot):
+    client, _ = ur5_world
     start = np.asarray(WS.origin_world) + [0.1, -0.1, 0.2]
     robot.reset_q(robot.ik_tool(start, 0.5))
     goal = start + [-0.05, 0.08, -0.15]
@@ -231,8 +212,8 @@ def test_move_linear_follows_a_straight_line(world, robot):
 
 
 @pytest.mark.slow
-def test_move_linear_turns_the_jaws_on_the_spot(world, robot):
-    client, _ = world
+def test_move_linear_turns_the_jaws_on_the_spot(ur5_world, robot):
+    client, _ = ur5_world
     spot = np.asarray(WS.origin_world) + [0.0, 0.1, 0.1]
     robot.reset_q(robot.ik_tool(spot, 0.0))
     ok, reason = robot.move_linear(spot, 1.0, _stepper(client), 5000)
@@ -243,8 +224,8 @@ def test_move_linear_turns_the_jaws_on_the_spot(world, robot):
 
 
 @pytest.mark.slow
-def test_move_linear_refuses_an_unreachable_line_without_moving(world, robot):
-    client, _ = world
+def test_move_linear_refuses_an_unreachable_line_without_moving(ur5_world, robot):
+    client, _ = ur5_world
     q0 = robot.q()
     ok, reason = robot.move_linear([1.5, 0.0, BELT_Z + 0.1], 0.0, _stepper(client), 2000)
     assert (ok, reason) == (False, "unreachable")
@@ -252,8 +233,8 @@ def test_move_linear_refuses_an_unreachable_line_without_moving(world, robot):
 
 
 @pytest.mark.slow
-def test_move_linear_stops_on_excessive_force(world, robot):
-    client, _ = world
+def test_move_linear_stops_on_excessive_force(ur5_world, robot):
+    client, _ = ur5_world
     top = BELT_Z + 0.05
     xy = np.asarray(WS.origin_world[:2]) + [0.05, 0.0]
     block = p.createMultiBody(

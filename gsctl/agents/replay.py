@@ -26,6 +26,7 @@ memory and on disk alike (gsctl.train.replay_files stores each distinct state on
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -65,43 +66,28 @@ class Transition:
     None derives it from the reward with the learner's RewardConfig."""
 
 
-@dataclass(frozen=True, eq=False)
-class _Stored:
-    """A transition as kept in memory: read-only arrays, float16 heights."""
+def _restored(stored: Transition) -> Transition:
+    """A transition as the memory keeps it (float16 heights) with float32 heights again."""
+    return dataclasses.replace(
+        stored,
+        height=stored.height.astype(np.float32),
+        next_height=stored.next_height.astype(np.float32),
+    )
 
-    color: np.ndarray
-    height: np.ndarray
-    action: Action
-    reward: float
-    next_color: np.ndarray
-    next_height: np.ndarray
-    done: bool
-    success: bool | None
 
-    def transition(self) -> Transition:
-        return Transition(
-            color=self.color,
-            height=self.height.astype(np.float32),
-            action=self.action,
-            reward=self.reward,
-            next_color=self.next_color,
-            next_height=self.next_height.astype(np.float32),
-            done=self.done,
-            success=self.success,
-        )
-
-    def to_dict(self) -> dict[str, Any]:
-        a = self.action
-        return {
-            "color": self.color,
-            "height": self.height,
-            "action": (a.kind, a.rotation, a.row, a.col),
-            "reward": self.reward,
-            "next_color": self.next_color,
-            "next_height": self.next_height,
-            "done": self.done,
-            "success": self.success,
-        }
+def _item(stored: Transition) -> dict[str, Any]:
+    """A stored transition as the plain dict of `PrioritizedReplay.state_dict`."""
+    a = stored.action
+    return {
+        "color": stored.color,
+        "height": stored.height,
+        "action": (a.kind, a.rotation, a.row, a.col),
+        "reward": stored.reward,
+        "next_color": stored.next_color,
+        "next_height": stored.next_height,
+        "done": stored.done,
+        "success": stored.success,
+    }
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:
@@ -137,7 +123,8 @@ class PrioritizedReplay:
         self.capacity = capacity
         self.alpha = alpha
         self.eps = eps
-        self._items: list[_Stored | None] = [None] * capacity
+        # Stored transitions hold read-only arrays and float16 heights (`_compact`).
+        self._items: list[Transition | None] = [None] * capacity
         self._priorities = np.zeros(capacity, dtype=np.float64)
         self._size = 0
         self._position = 0
@@ -195,7 +182,7 @@ class PrioritizedReplay:
         indices = self._rng.choice(self._size, size=n, replace=False, p=probs).astype(np.int64)
         # max_j w_j belongs to the least likely transition, so w_i = (P_min / P(i))^beta.
         weights = (probs[indices] / probs.min()) ** -beta
-        transitions = [self._items[i].transition() for i in indices]  # type: ignore[union-attr]
+        transitions = [_restored(self._items[i]) for i in indices]  # type: ignore[arg-type]
         return indices, transitions, weights.astype(np.float32)
 
     def update_priorities(self, indices: np.ndarray, td_errors: np.ndarray) -> None:
@@ -212,7 +199,7 @@ class PrioritizedReplay:
         """The transition stored in a slot (heights float32)."""
         if not 0 <= index < self._size:
             raise IndexError(f"replay slot {index} out of range 0..{self._size - 1}")
-        return self._items[index].transition()  # type: ignore[union-attr]
+        return _restored(self._items[index])  # type: ignore[arg-type]
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue identically: items, priorities, position, RNG state,
@@ -228,7 +215,7 @@ class PrioritizedReplay:
             "capacity": self.capacity,
             "alpha": self.alpha,
             "eps": self.eps,
-            "items": [item.to_dict() for item in self._items[: self._size]],  # type: ignore[union-attr]
+            "items": [_item(item) for item in self._items[: self._size]],  # type: ignore[arg-type]
             "priorities": self._priorities[: self._size].copy(),
             "position": self._position,
             "added": self._added,
@@ -257,7 +244,7 @@ class PrioritizedReplay:
             return rebuilt[id(source)]
 
         for slot, d in enumerate(items):
-            self._items[slot] = _Stored(
+            self._items[slot] = Transition(
                 color=array(d["color"], np.uint8),
                 height=array(d["height"], HEIGHT_STORAGE_DTYPE),
                 action=Action(*(int(v) for v in d["action"])),
@@ -276,7 +263,7 @@ class PrioritizedReplay:
         self._rng = np.random.default_rng()
         self._rng.bit_generator.state = state["rng"]
 
-    def _compact(self, t: Transition) -> _Stored:
+    def _compact(self, t: Transition) -> Transition:
         """The stored form of t; shares arrays with the previous transition when t continues it."""
         color = np.asarray(t.color, dtype=np.uint8)
         height = np.asarray(t.height).astype(HEIGHT_STORAGE_DTYPE)
@@ -289,7 +276,7 @@ class PrioritizedReplay:
             color, height = previous.next_color, previous.next_height
         else:
             color, height = _frozen(color.copy()), _frozen(height)
-        return _Stored(
+        return Transition(
             color=color,
             height=height,
             action=t.action,

@@ -68,7 +68,8 @@ def _summary_table(
     confidence half-width where there is room, else the means alone (summary.csv has all);
     `reference` adds a column of published success rate / grasp success per category."""
     for with_ci in (True, False):
-        table = _summary_rows(title, summary, with_ci, reference)
+        table = _summary_rows(summary, with_ci, reference)
+        table.title = title
         # Measured unconstrained: the widest the table would like to be.
         if Measurement.get(console, console.options.update_width(10_000), table).maximum <= width:
             return table
@@ -77,14 +78,11 @@ def _summary_table(
 
 
 def _summary_rows(
-    title: str,
     summary: list[dict[str, Any]],
     with_ci: bool,
-    reference: Mapping[str, tuple[float, float]] | None = None,
+    reference: Mapping[str, tuple[float, float]] | None,
 ) -> Table:
-    table = Table(
-        title=title, box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False, collapse_padding=True
-    )
+    table = Table(box=box.SIMPLE_HEAD, show_edge=False, pad_edge=False, collapse_padding=True)
     for name in SUMMARY_HEADERS:
         table.add_column(name, justify="left" if name == "category" else "right", no_wrap=True)
     if reference is not None:
@@ -208,7 +206,7 @@ def evaluation_command(command: Callable[..., None]) -> Callable[..., None]:
     return run
 
 
-def _evaluate(
+def evaluate_with_progress(
     spec: PolicySpec,
     jobs: list[Any],
     categories: list[str],
@@ -216,8 +214,11 @@ def _evaluate(
     options: EvaluationOptions,
     title: str,
     recorder: EpisodeRecorder | None = None,
+    reference: Mapping[str, tuple[float, float]] | None = None,
+    table: bool = True,
 ) -> list[dict[str, Any]]:
-    """Run the evaluation with progress (default workers: the usable CPUs); its summary."""
+    """Run the evaluation with progress (default workers: the usable CPUs), print its
+    summary table unless `table` is false (the caller prints its own), and return it."""
     workers = options.workers
     if recorder is not None:
         workers = 1  # pictures and videos are taken in this process
@@ -230,23 +231,11 @@ def _evaluate(
         )  # fmt: skip
     if recorder is not None:
         recorder.close()
+    if table:
+        heading = f"{title} ({spec.kind}, rules {parse_rules(policy_rules(spec)).name})"
+        console.print(_summary_table(heading, summary, console.width, reference))
+        console.print(f"wrote {out / 'episodes.csv'} and {out / 'summary.csv'}")
     return summary
-
-
-def _evaluate_and_print(
-    spec: PolicySpec,
-    jobs: list[Any],
-    categories: list[str],
-    out: Path,
-    options: EvaluationOptions,
-    title: str,
-    recorder: EpisodeRecorder | None = None,
-    reference: Mapping[str, tuple[float, float]] | None = None,
-) -> None:
-    summary = _evaluate(spec, jobs, categories, out, options, title, recorder)
-    heading = f"{title} ({spec.kind}, rules {parse_rules(policy_rules(spec)).name})"
-    console.print(_summary_table(heading, summary, console.width, reference))
-    console.print(f"wrote {out / 'episodes.csv'} and {out / 'summary.csv'}")
 
 
 @app.command("eval")
@@ -289,8 +278,8 @@ def eval_command(
             spec.config.sim.object_set,
         )  # fmt: skip
         recorder = EpisodeRecorder(record, heatmaps) if record or heatmaps else None
-        _evaluate_and_print(spec, jobs, categories, options.folder("eval"), options, "eval",
-                            recorder)  # fmt: skip
+        folder = options.folder("eval")
+        evaluate_with_progress(spec, jobs, categories, folder, options, "eval", recorder)
 
 
 app.command("evaluate", help="Alias of `gsctl eval`.")(eval_command)
@@ -310,8 +299,9 @@ def test_clutter(
             list(CATEGORIES), [], episodes, options.seed, spec.config.sim.object_set
         )
         folder = options.folder("test-clutter")
-        _evaluate_and_print(spec, jobs, categories, folder, options, "test-clutter",
-                            reference=PAPER_TABLE1)  # fmt: skip
+        evaluate_with_progress(
+            spec, jobs, categories, folder, options, "test-clutter", reference=PAPER_TABLE1
+        )
 
 
 @app.command()
@@ -370,7 +360,9 @@ def test_vpg(
         jobs, categories = plan_evaluation(list(VPG_CATEGORIES), [], episodes, options.seed)
         spec = options.spec()
         folder = options.folder("test-vpg")
-        summary = _evaluate(spec, jobs, categories, folder, options, "test-vpg")
+        summary = evaluate_with_progress(
+            spec, jobs, categories, folder, options, "test-vpg", table=False
+        )
         heading = (
             f"VPG's Tables I and II ({spec.kind}, rules {parse_rules(policy_rules(spec)).name})"
         )

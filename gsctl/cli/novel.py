@@ -7,7 +7,7 @@ from typing import Annotated
 import typer
 
 from gsctl.cli.base import app, user_errors
-from gsctl.cli.evaluate import EvaluationOptions, _evaluate_and_print, evaluation_command
+from gsctl.cli.evaluate import EvaluationOptions, evaluate_with_progress, evaluation_command
 from gsctl.core.config import NOVEL_SETS
 from gsctl.eval.evaluation import plan_novel
 
@@ -32,4 +32,4 @@ def test_novel(
     with user_errors():
         jobs, categories = plan_novel(list(object_set or NOVEL_SETS), episodes, options.seed)
         folder = options.folder("test-novel")
-        _evaluate_and_print(options.spec(), jobs, categories, folder, options, "test-novel")
+        evaluate_with_progress(options.spec(), jobs, categories, folder, options, "test-novel")

@@ -8,11 +8,8 @@ a .webm is VP9 as well, the format every browser plays.
 
 from __future__ import annotations
 
-import os
-import sys
 import tempfile
-from collections.abc import Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from collections.abc import Mapping, Sequence
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -24,6 +21,7 @@ from gsctl.core.actions import GRASP, Action, action_direction, slide_direction
 from gsctl.core.config import ACTION_NAMES, GRIPPER_MAX_OPENING_M, WorkspaceConfig, rotation_yaw_deg
 from gsctl.core.errors import GsctlError
 from gsctl.core.results import atomic_write_with, read_csv
+from gsctl.core.streams import STDERR_FD, quiet_descriptor
 
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 TILE_PX = 160
@@ -43,17 +41,11 @@ HEIGHT_SCALE_M = 0.15
 """Height drawn at the top of the colour scale of the height heightmap in videos, metres."""
 PLOT_SIZE = (900, 500)
 """Width and height of line plots, pixels."""
-PLOT_COLORS = (
-    (31, 119, 180),
-    (255, 127, 14),
-    (44, 160, 44),
-    (214, 39, 40),
-    (148, 103, 189),
-    (140, 86, 75),
-    (227, 119, 194),
-    (127, 127, 127),
+PLOT_COLORS = tuple(
+    tuple(bytes.fromhex(code))
+    for code in "1f77b4 ff7f0e 2ca02c d62728 9467bd 8c564b e377c2 7f7f7f".split()
 )
-"""RGB line colours of plots, one per series."""
+"""RGB line colours of plots, one per series (the first eight of matplotlib's tab10)."""
 
 
 def write_png(path: Path, image_rgb: np.ndarray) -> None:
@@ -120,29 +112,10 @@ class VideoError(GsctlError):
     """A video that cannot be written: its suffix, its folder, or no codec for it here."""
 
 
-@contextmanager
-def _quiet_stderr() -> Iterator[None]:
-    """Standard error's file descriptor pointed at /dev/null: OpenCV's FFmpeg backend
-    prints a line for every codec tag it remaps or encoder it cannot open, even when
-    another one then works; gsctl reports what matters itself."""
-    try:
-        sys.stderr.flush()
-        saved = os.dup(2)
-    except (OSError, ValueError):  # no usable standard error: nothing to keep clean
-        yield
-        return
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 2)
-        yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-        os.close(devnull)
-
-
 def _open_writer(path: Path, fourcc: str, fps: float, size: tuple[int, int]) -> cv2.VideoWriter:
-    with _quiet_stderr():
+    # OpenCV's FFmpeg backend prints a line for every codec tag it remaps or encoder it
+    # cannot open, even when another one then works.
+    with quiet_descriptor(STDERR_FD):
         return cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), fps, size)
 
 

@@ -155,11 +155,16 @@ def signature(config: Config, keys: Sequence[str] = ()) -> tuple[Any, ...]:
 def describe(config: Config) -> str:
     """A run configuration's variant fields, in words (logs, errors, `--plan`)."""
     t = config.train
-    return (
-        f"method {t.method}, backbone {config.model.backbone}, slide_rewards {t.slide_rewards}, "
-        f"depth {config.model.depth}, pretrained {'yes' if t.pretrained else 'no'}, "
-        f"slide_gain {t.slide_gain}, demo_episodes {t.demo_episodes}"
-    )
+    fields = {
+        "method": t.method,
+        "backbone": config.model.backbone,
+        "slide_rewards": t.slide_rewards,
+        "depth": config.model.depth,
+        "pretrained": "yes" if t.pretrained else "no",
+        "slide_gain": t.slide_gain,
+        "demo_episodes": t.demo_episodes,
+    }
+    return ", ".join(f"{name} {value}" for name, value in fields.items())
 
 
 def check_variants(variants: Sequence[str], pretrained: str) -> list[str]:

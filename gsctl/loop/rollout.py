@@ -149,25 +149,13 @@ class EpisodeResult:
     """Objects in the workspace when the first action starts (the drop has settled)."""
 
 
-def run_episode(
-    env: GraspSlideEnv,
-    policy: Policy,
-    seed: int,
-    options: Mapping[str, Any],
-    rng: np.random.Generator,
-    hooks: Sequence[EpisodeHook] = (),
-) -> EpisodeResult:
+def run_episode(*args: Any, **kwargs: Any) -> EpisodeResult:
     """Run one episode from `env.reset(seed, options)` until it ends.
 
-    Args:
-        env: the environment.
-        policy: chooses every action; it sees every outcome.
-        seed: the scene's seed.
-        options: reset options (objects, density or scenario).
-        rng: the policy's random stream.
-        hooks: called after the reset, before and after every action, in order.
+    Takes `episode_events`' arguments (env, policy, seed, options, rng, hooks) and runs
+    its events through with nothing done between them.
     """
-    events = episode_events(env, policy, seed, options, rng, hooks)
+    events = episode_events(*args, **kwargs)
     while True:
         try:
             next(events)
@@ -189,6 +177,14 @@ def episode_events(
     each Step (after the hooks' `on_step`); returns the EpisodeResult. An actor sends a
     step away as soon as the decision on its next state is known, while the next action
     is still to be simulated.
+
+    Args:
+        env: the environment.
+        policy: chooses every action; it sees every outcome.
+        seed: the scene's seed.
+        options: reset options (objects, density or scenario).
+        rng: the policy's random stream.
+        hooks: called after the reset, before and after every action, in order.
     """
     start = time.perf_counter()
     obs, info = env.reset(seed=seed, options=dict(options))

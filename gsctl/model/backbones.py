@@ -267,6 +267,31 @@ class DenseFeatures(nn.Sequential):
         return run_folded(self, x, self.fold_bn)
 
 
+def _dense_trunk(
+    stem_channels: int,
+    stem_kernel: int,
+    blocks: tuple[int, ...],
+    growth: int,
+    bn_size: int,
+    memory_efficient: bool,
+    final_norm: str,
+) -> DenseFeatures:
+    """A DenseNet trunk behind the usual stem: a stride-2 convolution of `stem_kernel`
+    (padding keeps the size halved), BN, ReLU and a 3x3 stride-2 max-pool, output stride 4
+    before the blocks."""
+    stem = OrderedDict(
+        conv0=nn.Conv2d(
+            3, stem_channels, stem_kernel, stride=2, padding=stem_kernel // 2, bias=False
+        ),
+        norm0=nn.BatchNorm2d(stem_channels),
+        relu0=nn.ReLU(inplace=True),
+        pool0=nn.MaxPool2d(kernel_size=3, stride=2, padding=1),
+    )
+    return DenseFeatures(
+        stem, stem_channels, 4, blocks, growth, bn_size, memory_efficient, final_norm
+    )
+
+
 def densenet121(memory_efficient: bool = False) -> DenseFeatures:
     """DenseNet-121's feature part (torchvision's `densenet121().features` names and shapes).
 
@@ -280,18 +305,9 @@ def densenet121(memory_efficient: bool = False) -> DenseFeatures:
     Returns:
         Trunk (N, 3, H, W) -> (N, 1024, H / 32, W / 32).
     """
-    stem = OrderedDict(
-        conv0=nn.Conv2d(
-            3, DENSENET121_INIT_FEATURES, kernel_size=7, stride=2, padding=3, bias=False
-        ),
-        norm0=nn.BatchNorm2d(DENSENET121_INIT_FEATURES),
-        relu0=nn.ReLU(inplace=True),
-        pool0=nn.MaxPool2d(kernel_size=3, stride=2, padding=1),
-    )
-    return DenseFeatures(
-        stem,
+    return _dense_trunk(
         DENSENET121_INIT_FEATURES,
-        4,
+        7,
         DENSENET121_BLOCKS,
         DENSENET121_GROWTH,
         DENSENET_BN_SIZE,
@@ -318,17 +334,9 @@ def dense_lite(width: int = 16, memory_efficient: bool = False) -> DenseFeatures
     Returns:
         Trunk (N, 3, H, W) -> (N, out_channels, H / 8, W / 8).
     """
-    stem_channels = LITE_STEM_MULTIPLIER * width
-    stem = OrderedDict(
-        conv0=nn.Conv2d(3, stem_channels, kernel_size=3, stride=2, padding=1, bias=False),
-        norm0=nn.BatchNorm2d(stem_channels),
-        relu0=nn.ReLU(inplace=True),
-        pool0=nn.MaxPool2d(kernel_size=3, stride=2, padding=1),
-    )
-    return DenseFeatures(
-        stem,
-        stem_channels,
-        4,
+    return _dense_trunk(
+        LITE_STEM_MULTIPLIER * width,
+        3,
         LITE_BLOCKS,
         width,
         LITE_BN_SIZE,
@@ -349,7 +357,31 @@ def _downsample(in_channels: int, out_channels: int, stride: int) -> nn.Sequenti
     )
 
 
-class _Bottleneck(nn.Module):
+class _ResidualBlock(nn.Module):
+    """Convolution-BN pairs with ReLUs between them, summed with the shortcut, then ReLU."""
+
+    def _add_shortcut(self, in_channels: int, out_channels: int, stride: int) -> None:
+        """The ReLU and the shortcut, registered after the convolutions (the order of
+        `parameters()`, which optimizer states and seeded initialisation follow)."""
+        self.relu = nn.ReLU(inplace=True)
+        self.downsample = _downsample(in_channels, out_channels, stride)
+        self.fold_bn = True
+
+    def pairs(self) -> tuple[tuple[nn.Conv2d, nn.BatchNorm2d], ...]:
+        """The block's (convolution, BN) pairs in order."""
+        raise NotImplementedError
+
+    def forward(self, x: Tensor) -> Tensor:
+        """(N, in, H, W) -> (N, out, H / stride, W / stride)."""
+        fold = self.fold_bn
+        shortcut = x if self.downsample is None else run_folded(self.downsample, x, fold)
+        *inner, (conv, bn) = self.pairs()
+        for inner_conv, inner_bn in inner:
+            x = self.relu(conv_bn(inner_conv, inner_bn, x, fold))
+        return self.relu(conv_bn(conv, bn, x, fold) + shortcut)
+
+
+class _Bottleneck(_ResidualBlock):
     """ResNet v1.5 bottleneck: 1x1 -> 3x3 (carries the stride) -> 1x1 x4, plus the shortcut."""
 
     def __init__(self, in_channels: int, planes: int, stride: int) -> None:
@@ -361,20 +393,13 @@ class _Bottleneck(nn.Module):
         self.bn2 = nn.BatchNorm2d(planes)
         self.conv3 = nn.Conv2d(planes, out_channels, kernel_size=1, bias=False)
         self.bn3 = nn.BatchNorm2d(out_channels)
-        self.relu = nn.ReLU(inplace=True)
-        self.downsample = _downsample(in_channels, out_channels, stride)
-        self.fold_bn = True
+        self._add_shortcut(in_channels, out_channels, stride)
 
-    def forward(self, x: Tensor) -> Tensor:
-        """(N, in, H, W) -> (N, 4 planes, H / stride, W / stride)."""
-        fold = self.fold_bn
-        shortcut = x if self.downsample is None else run_folded(self.downsample, x, fold)
-        y = self.relu(conv_bn(self.conv1, self.bn1, x, fold))
-        y = self.relu(conv_bn(self.conv2, self.bn2, y, fold))
-        return self.relu(conv_bn(self.conv3, self.bn3, y, fold) + shortcut)
+    def pairs(self) -> tuple[tuple[nn.Conv2d, nn.BatchNorm2d], ...]:
+        return (self.conv1, self.bn1), (self.conv2, self.bn2), (self.conv3, self.bn3)
 
 
-class _BasicBlock(nn.Module):
+class _BasicBlock(_ResidualBlock):
     """Two 3x3 convolutions with a summed shortcut (ResNet-18 style)."""
 
     def __init__(self, in_channels: int, channels: int, stride: int) -> None:
@@ -385,16 +410,10 @@ class _BasicBlock(nn.Module):
         self.bn1 = nn.BatchNorm2d(channels)
         self.conv2 = nn.Conv2d(channels, channels, kernel_size=3, padding=1, bias=False)
         self.bn2 = nn.BatchNorm2d(channels)
-        self.relu = nn.ReLU(inplace=True)
-        self.downsample = _downsample(in_channels, channels, stride)
-        self.fold_bn = True
+        self._add_shortcut(in_channels, channels, stride)
 
-    def forward(self, x: Tensor) -> Tensor:
-        """(N, in, H, W) -> (N, channels, H / stride, W / stride)."""
-        fold = self.fold_bn
-        shortcut = x if self.downsample is None else run_folded(self.downsample, x, fold)
-        y = self.relu(conv_bn(self.conv1, self.bn1, x, fold))
-        return self.relu(conv_bn(self.conv2, self.bn2, y, fold) + shortcut)
+    def pairs(self) -> tuple[tuple[nn.Conv2d, nn.BatchNorm2d], ...]:
+        return (self.conv1, self.bn1), (self.conv2, self.bn2)
 
 
 class ResFeatures(nn.Module):

@@ -58,7 +58,7 @@ def decomposition_path(mesh_path: str | Path) -> Path:
     return path.with_name(path.stem + DECOMPOSITION_SUFFIX)
 
 
-def _face_index(token: str, count: int, where: str) -> int:
+def face_index(token: str, count: int, where: str) -> int:
     """0-based vertex index of one `f` token (`7`, `7/2`, `7//3`, `-1`)."""
     head = token.split("/", 1)[0]
     try:
@@ -94,7 +94,7 @@ def parse_obj(text: str, where: str) -> tuple[np.ndarray, np.ndarray]:
                 raise MeshError(f"{at}: a vertex needs three finite coordinates")
             vertices.append(values)
         else:
-            corners = [_face_index(t, len(vertices), at) for t in fields[1:]]
+            corners = [face_index(t, len(vertices), at) for t in fields[1:]]
             if len(corners) < 3:
                 raise MeshError(f"{at}: a face needs at least three vertices")
             fan = range(1, len(corners) - 1)

@@ -39,7 +39,7 @@ import numpy as np
 
 from gsctl.core.results import atomic_write_text
 from gsctl.scenes import object_fit
-from gsctl.scenes.mesh_geometry import DECOMPOSITION_SUFFIX, MeshError
+from gsctl.scenes.mesh_geometry import DECOMPOSITION_SUFFIX, MeshError, face_index
 from gsctl.scenes.object_fit import Fit, fit_scale
 from gsctl.scenes.shape_geometry import rotation_matrix
 
@@ -114,7 +114,7 @@ def read_obj_parts(path: Path) -> list[Part]:
             vertices.append(values)
         elif fields[0] == "f":
             corners = [
-                _corner(token, len(vertices), f"{path}: line {number}") for token in fields[1:]
+                face_index(token, len(vertices), f"{path}: line {number}") for token in fields[1:]
             ]
             if len(corners) < 3:
                 raise MeshError(f"{path}: line {number}: a face needs at least three vertices")
@@ -132,18 +132,6 @@ def read_obj_parts(path: Path) -> list[Part]:
     if not parts:
         raise MeshError(f"{path}: not a mesh: no face ('f') lines")
     return parts
-
-
-def _corner(token: str, count: int, where: str) -> int:
-    """0-based vertex index of one `f` token (`7`, `7/2`, `7//3`, `-1`)."""
-    try:
-        index = int(token.split("/", 1)[0])
-    except ValueError:
-        raise MeshError(f"{where}: face index {token!r} is not a number") from None
-    resolved = index - 1 if index > 0 else count + index
-    if index == 0 or not 0 <= resolved < count:
-        raise MeshError(f"{where}: face index {index} names no vertex (there are {count})")
-    return resolved
 
 
 def _numbers(text: str | None, count: int, default: float, where: str) -> np.ndarray:

@@ -60,6 +60,13 @@ LIGHT_DIFFUSE = 0.35
 """Diffuse share of TinyRenderer's lighting."""
 LIGHT_SPECULAR = 0.05
 """Specular share of TinyRenderer's lighting."""
+_LIGHTING = {
+    "lightDirection": LIGHT_DIRECTION,
+    "lightAmbientCoeff": LIGHT_AMBIENT,
+    "lightDiffuseCoeff": LIGHT_DIFFUSE,
+    "lightSpecularCoeff": LIGHT_SPECULAR,
+}
+"""The lighting keywords of `getCameraImage`."""
 UP_Y = (0.0, 1.0, 0.0)
 """Up vector of the top-down render: image rows grow with -y (flipped afterwards)."""
 UP_Z = (0.0, 0.0, 1.0)
@@ -219,10 +226,7 @@ class HeightmapSensor:
             height,
             viewMatrix=view,
             projectionMatrix=proj,
-            lightDirection=LIGHT_DIRECTION,
-            lightAmbientCoeff=LIGHT_AMBIENT,
-            lightDiffuseCoeff=LIGHT_DIFFUSE,
-            lightSpecularCoeff=LIGHT_SPECULAR,
+            **_LIGHTING,
             shadow=0,
             renderer=p.ER_TINY_RENDERER,
             flags=flags,

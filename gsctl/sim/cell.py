@@ -34,7 +34,7 @@ from gsctl.sim.camera import HeightmapSensor
 from gsctl.sim.gripper import TOOL_LENGTH
 from gsctl.sim.kinematics import DH, PRACTICAL_LIMITS, dh_frame, ik, nearest, tool_rotation
 from gsctl.sim.planner import CollisionChecker
-from gsctl.sim.shapes import ObjectSpec, spawn_objects
+from gsctl.sim.shapes import ObjectSpec, box_array_shapes, spawn_objects
 from gsctl.sim.ur5 import Robot
 
 GRAVITY = -9.81
@@ -295,19 +295,7 @@ class Cell:
             centres.append((sign * (inner + BASKET_WALL / 2.0), 0.0, wall_z))
             halves.append((inner, BASKET_WALL / 2.0, wall_h / 2.0))
             centres.append((0.0, sign * (inner + BASKET_WALL / 2.0), wall_z))
-        col = p.createCollisionShapeArray(
-            shapeTypes=[p.GEOM_BOX] * len(halves),
-            halfExtents=halves,
-            collisionFramePositions=centres,
-            physicsClientId=c,
-        )
-        vis = p.createVisualShapeArray(
-            shapeTypes=[p.GEOM_BOX] * len(halves),
-            halfExtents=halves,
-            visualFramePositions=centres,
-            rgbaColors=[BASKET_COLOR] * len(halves),
-            physicsClientId=c,
-        )
+        col, vis = box_array_shapes(c, halves, centres, BASKET_COLOR)
         body = p.createMultiBody(
             baseMass=0.0,
             baseCollisionShapeIndex=col,

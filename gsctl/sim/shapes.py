@@ -21,17 +21,15 @@ The link frame sits at the centre of mass, so the simulated body balances correc
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import math
-import os
-import sys
-from collections.abc import Iterator
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from gsctl.core.config import WorkspaceConfig
+from gsctl.core.streams import STDOUT_FD, quiet_descriptor
 from gsctl.scenes.mesh_geometry import MeshError, decomposition_path, load_mesh
 from gsctl.scenes.shape_geometry import (
     ARC_SEGMENTS,
@@ -166,56 +164,114 @@ def _collision_and_visual(
     if len(parts) == 1 and isinstance(parts[0], CylinderPart):
         part = parts[0]
         offset = (np.array(part.center) - com).tolist()
-        col = p.createCollisionShape(
-            p.GEOM_CYLINDER,
-            radius=part.radius,
-            height=part.height,
-            collisionFramePosition=offset,
-            physicsClientId=client,
-        )
-        vis = p.createVisualShape(
-            p.GEOM_CYLINDER,
-            radius=part.radius,
-            length=part.height,
-            visualFramePosition=offset,
-            rgbaColor=rgba,
-            physicsClientId=client,
-        )
-        return col, vis
+        r, h = part.radius, part.height
+        collision, visual = {"radius": r, "height": h}, {"radius": r, "length": h}
+        return _shape_pair(client, p.GEOM_CYLINDER, offset, rgba, collision, visual)
     boxes = [part for part in parts if isinstance(part, BoxPart)]
     if len(boxes) != len(parts):
         raise ValueError("compound shapes are built from boxes only")
     halves = [list(b.half_extents) for b in boxes]
     offsets = [(np.array(b.center) - com).tolist() for b in boxes]
     if len(boxes) == 1:
-        col = p.createCollisionShape(
-            p.GEOM_BOX,
-            halfExtents=halves[0],
-            collisionFramePosition=offsets[0],
-            physicsClientId=client,
-        )
-        vis = p.createVisualShape(
-            p.GEOM_BOX,
-            halfExtents=halves[0],
-            visualFramePosition=offsets[0],
-            rgbaColor=rgba,
-            physicsClientId=client,
-        )
-        return col, vis
+        size = {"halfExtents": halves[0]}
+        return _shape_pair(client, p.GEOM_BOX, offsets[0], rgba, size, size)
+    return box_array_shapes(client, halves, offsets, rgba)
+
+
+def _shape_pair(
+    client: int,
+    geometry: int,
+    offset: Sequence[float],
+    rgba: Sequence[float],
+    collision_size: dict[str, Any],
+    visual_size: dict[str, Any],
+) -> tuple[int, int]:
+    """Collision and visual shape of one primitive centred at `offset` in the body frame;
+    the sizes are PyBullet's keywords (a cylinder's length is `height` for collision and
+    `length` for its visual)."""
+    col = p.createCollisionShape(
+        geometry, collisionFramePosition=offset, physicsClientId=client, **collision_size
+    )
+    vis = p.createVisualShape(
+        geometry,
+        visualFramePosition=offset,
+        rgbaColor=rgba,
+        physicsClientId=client,
+        **visual_size,
+    )
+    return col, vis
+
+
+def box_array_shapes(
+    client: int,
+    halves: Sequence[Sequence[float]],
+    offsets: Sequence[Sequence[float]],
+    rgba: Sequence[float],
+) -> tuple[int, int]:
+    """Collision and visual shapes of one body made of several boxes.
+
+    Args:
+        client: PyBullet client id.
+        halves: each box's half extents, metres.
+        offsets: each box's centre in the body frame, metres.
+        rgba: the colour of every box.
+
+    Returns:
+        (collision shape id, visual shape id).
+    """
     col = p.createCollisionShapeArray(
-        shapeTypes=[p.GEOM_BOX] * len(boxes),
+        shapeTypes=[p.GEOM_BOX] * len(halves),
         halfExtents=halves,
         collisionFramePositions=offsets,
         physicsClientId=client,
     )
     vis = p.createVisualShapeArray(
-        shapeTypes=[p.GEOM_BOX] * len(boxes),
+        shapeTypes=[p.GEOM_BOX] * len(halves),
         halfExtents=halves,
         visualFramePositions=offsets,
-        rgbaColors=[rgba] * len(boxes),
+        rgbaColors=[rgba] * len(halves),
         physicsClientId=client,
     )
     return col, vis
+
+
+def _dynamic_body(
+    client: int,
+    col: int,
+    vis: int,
+    mass: float,
+    base_center_world: tuple[float, float, float],
+    local: Sequence[float],
+    euler: tuple[float, float, float],
+) -> int:
+    """A body of the given shapes with its link frame at the centre of mass, which lies
+    at `local` (metres, the object's frame before its yaw) from `base_center_world`;
+    `euler` is (roll, pitch, yaw) in radians. Friction and restitution are the objects'."""
+    yaw = euler[2]
+    cos, sin = math.cos(yaw), math.sin(yaw)
+    com_world = (
+        base_center_world[0] + cos * local[0] - sin * local[1],
+        base_center_world[1] + sin * local[0] + cos * local[1],
+        base_center_world[2] + local[2],
+    )
+    body = p.createMultiBody(
+        baseMass=mass,
+        baseCollisionShapeIndex=col,
+        baseVisualShapeIndex=vis,
+        basePosition=com_world,
+        baseOrientation=p.getQuaternionFromEuler(euler),
+        physicsClientId=client,
+    )
+    p.changeDynamics(
+        body,
+        -1,
+        lateralFriction=LATERAL_FRICTION,
+        spinningFriction=SPINNING_FRICTION,
+        rollingFriction=ROLLING_FRICTION,
+        restitution=RESTITUTION,
+        physicsClientId=client,
+    )
+    return body
 
 
 def create_shape(
@@ -247,31 +303,15 @@ def create_shape(
     _, com = center_of_mass(parts)
     rgba = [float(c) for c in color] + [1.0]
     col, vis = _collision_and_visual(client, parts, com, rgba)
-    yaw = math.radians(yaw_deg)
-    cos, sin = math.cos(yaw), math.sin(yaw)
-    com_world = (
-        base_center_world[0] + cos * com[0] - sin * com[1],
-        base_center_world[1] + sin * com[0] + cos * com[1],
-        base_center_world[2] + com[2],
+    return _dynamic_body(
+        client,
+        col,
+        vis,
+        SHAPES[name].mass,
+        base_center_world,
+        com,
+        (0.0, 0.0, math.radians(yaw_deg)),
     )
-    body = p.createMultiBody(
-        baseMass=SHAPES[name].mass,
-        baseCollisionShapeIndex=col,
-        baseVisualShapeIndex=vis,
-        basePosition=com_world,
-        baseOrientation=p.getQuaternionFromEuler((0.0, 0.0, yaw)),
-        physicsClientId=client,
-    )
-    p.changeDynamics(
-        body,
-        -1,
-        lateralFriction=LATERAL_FRICTION,
-        spinningFriction=SPINNING_FRICTION,
-        rollingFriction=ROLLING_FRICTION,
-        restitution=RESTITUTION,
-        physicsClientId=client,
-    )
-    return body
 
 
 def _mesh_shapes(
@@ -338,31 +378,8 @@ def create_object(
     tilt = rotation_matrix(spec.roll, spec.pitch, 0.0)
     # The centre of mass relative to the base point, before and after the yaw.
     local = tilt @ com - base_offset(spec)
-    yaw = math.radians(spec.yaw)
-    cos, sin = math.cos(yaw), math.sin(yaw)
-    com_world = (
-        base_center_world[0] + cos * local[0] - sin * local[1],
-        base_center_world[1] + sin * local[0] + cos * local[1],
-        base_center_world[2] + local[2],
-    )
-    orientation = p.getQuaternionFromEuler((math.radians(spec.roll), math.radians(spec.pitch), yaw))
-    body = p.createMultiBody(
-        baseMass=mass,
-        baseCollisionShapeIndex=col,
-        baseVisualShapeIndex=vis,
-        basePosition=com_world,
-        baseOrientation=orientation,
-        physicsClientId=client,
-    )
-    p.changeDynamics(
-        body,
-        -1,
-        lateralFriction=LATERAL_FRICTION,
-        spinningFriction=SPINNING_FRICTION,
-        rollingFriction=ROLLING_FRICTION,
-        restitution=RESTITUTION,
-        physicsClientId=client,
-    )
+    euler = (math.radians(spec.roll), math.radians(spec.pitch), math.radians(spec.yaw))
+    body = _dynamic_body(client, col, vis, mass, base_center_world, local, euler)
     if spec.shape == MESH:
         p.changeDynamics(body, -1, collisionMargin=MESH_MARGIN, physicsClientId=client)
     return body
@@ -385,27 +402,6 @@ def spawn_objects(client: int, specs: list[ObjectSpec], ws: WorkspaceConfig) -> 
     return bodies
 
 
-@contextlib.contextmanager
-def _quiet_stdout() -> Iterator[None]:
-    """Standard output's file descriptor pointed at /dev/null: V-HACD prints its progress
-    there from C, past Python's sys.stdout."""
-    try:
-        sys.stdout.flush()
-        saved = os.dup(1)
-    except (OSError, ValueError):  # no usable standard output: nothing to keep clean
-        yield
-        return
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
-        yield
-    finally:
-        ctypes.CDLL(None).fflush(None)
-        os.dup2(saved, 1)
-        os.close(saved)
-        os.close(devnull)
-
-
 def write_decomposition(mesh_path: str | Path, out_path: str | Path, log_path: str | Path) -> int:
     """Decompose a mesh into convex parts with PyBullet's V-HACD and write them as OBJ.
 
@@ -421,7 +417,7 @@ def write_decomposition(mesh_path: str | Path, out_path: str | Path, log_path: s
     Raises:
         MeshError: V-HACD wrote no parts.
     """
-    with _quiet_stdout():
+    with quiet_descriptor(STDOUT_FD):  # V-HACD prints its progress there from C
         p.vhacd(str(mesh_path), str(out_path), str(log_path), resolution=VHACD_RESOLUTION)
     try:
         text = Path(out_path).read_text(encoding="utf-8")

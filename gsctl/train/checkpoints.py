@@ -66,6 +66,20 @@ def save_torch(obj: Any, path: Path, pickle_protocol: int = 2) -> None:
     atomic_write_with(path, lambda tmp: torch.save(obj, tmp, pickle_protocol=pickle_protocol))
 
 
+def check_header(data: Any, path: Path, kind: str, format_name: str, version: int) -> None:
+    """Check that a file's loaded content is a dict naming `format_name` and `version`.
+
+    Raises:
+        CheckpointError: another format, or another version of it.
+    """
+    if not isinstance(data, dict) or data.get("format") != format_name:
+        raise CheckpointError(f"{path}: not a {kind} (no format '{format_name}')")
+    if data.get("version") != version:
+        raise CheckpointError(
+            f"{path}: {kind} version {data.get('version')} is not supported (expected {version})"
+        )
+
+
 def load_checkpoint(path: Path, map_location: str = "cpu") -> dict[str, Any]:
     """Load and validate a gsctl checkpoint.
 
@@ -83,13 +97,7 @@ def load_checkpoint(path: Path, map_location: str = "cpu") -> dict[str, Any]:
         data = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:  # any unpickling failure means the file is unusable
         raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__})") from None
-    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path}: not a gsctl checkpoint (no format '{CHECKPOINT_FORMAT}')")
-    if data.get("version") != CHECKPOINT_VERSION:
-        raise CheckpointError(
-            f"{path}: checkpoint version {data.get('version')} is not supported "
-            f"(expected {CHECKPOINT_VERSION})"
-        )
+    check_header(data, path, "gsctl checkpoint", CHECKPOINT_FORMAT, CHECKPOINT_VERSION)
     for key in ("config", "model"):
         if key not in data:
             raise CheckpointError(f"{path}: checkpoint has no '{key}' entry")

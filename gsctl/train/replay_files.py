@@ -52,7 +52,7 @@ import numpy as np
 from gsctl.agents.replay import HEIGHT_STORAGE_DTYPE
 from gsctl.core.errors import one_line
 from gsctl.core.results import atomic_write_text, atomic_write_with
-from gsctl.train.checkpoints import CheckpointError
+from gsctl.train.checkpoints import CheckpointError, check_header
 from gsctl.train.legacy_replay import check_item, check_legacy, read_legacy_file
 
 CHUNK_FOLDER = "replay"
@@ -290,13 +290,7 @@ def _read_index(path: Path) -> dict[str, Any]:
         raise CheckpointError(
             f"{path}: not a replay index (expected JSON; {one_line(exc)})"
         ) from None
-    if not isinstance(data, dict) or data.get("format") != REPLAY_FORMAT:
-        raise CheckpointError(f"{path}: not a replay index (no format '{REPLAY_FORMAT}')")
-    if data.get("version") != REPLAY_VERSION:
-        raise CheckpointError(
-            f"{path}: replay index version {data.get('version')} is not supported "
-            f"(expected {REPLAY_VERSION})"
-        )
+    check_header(data, path, "replay index", REPLAY_FORMAT, REPLAY_VERSION)
 
     def field(key: str, check: Callable[[Any], bool], expected: str) -> Any:
         if key not in data or not check(data[key]):
