@@ -48,6 +48,14 @@ def test_config_json_round_trip(name):
     assert again == cfg
 
 
+def test_a_config_from_before_stored_replay_targets_recomputes_them():
+    stored = lite().with_overrides(train={"replay_targets": "stored"})
+    old = json.loads(stored.to_json())
+    del old["train"]["replay_targets"]
+    assert Config.from_dict(old).train.replay_targets == "recompute"
+    assert Config.from_dict(json.loads(stored.to_json())).train.replay_targets == "stored"
+
+
 def test_a_config_from_before_the_planning_budget_gets_the_new_time_cap():
     old = json.loads(lite().to_json())
     del old["sim"]["planning_checks"]

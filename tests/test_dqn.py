@@ -343,6 +343,68 @@ def test_state_round_trip_continues_identically():
         second.load_state_dict({**saved, "method": "baseline"})
 
 
+def test_stored_targets_replay_their_labels_without_a_pass_over_the_next_state():
+    cfg = config(replay_batch=2, replay_targets="stored", label_refresh=0, gamma=0.5)
+    learner = GSLearner(FakeQNet(), cfg, CPU)
+    steps = [transition(i, Action(i % 3, i % 4, i + 1, 2 * i), 0.5, False) for i in range(6)]
+    expected = []
+    for t in steps:
+        expected.append(float(learner._targets([t])[0]))  # the target before its update
+        calls = len(learner.qnet.modes_seen)
+        learner.update(t)
+        # The new s' only (here kept for the next decision); no replayed s' is evaluated.
+        assert len(learner.qnet.modes_seen) == calls + 1
+    labels, iterations = learner.replay.labels(np.arange(len(steps)))
+    np.testing.assert_allclose(labels, expected, rtol=1e-6)
+    np.testing.assert_array_equal(iterations, np.arange(len(steps)))
+
+
+def test_recomputed_targets_pass_over_every_replayed_next_state():
+    learner = GSLearner(FakeQNet(), config(replay_batch=2), CPU)
+    for i in range(4):
+        calls, replayed = len(learner.qnet.modes_seen), min(2, len(learner.replay))
+        learner.update(transition(i, Action(GRASP, i % 4, i + 1, i), 0.5, False))
+        assert len(learner.qnet.modes_seen) == calls + 1 + replayed
+    assert np.isnan(learner.replay.labels(np.arange(4))[0]).all()  # none kept
+
+
+def test_the_oldest_stored_label_of_the_batch_is_relabelled_on_schedule():
+    cfg = config(replay_batch=2, replay_capacity=2, replay_targets="stored", label_refresh=3)
+    learner = GSLearner(FakeQNet(), cfg, CPU)
+    for i in range(2):
+        learner.update(transition(i, Action(GRASP, 0, i + 1, i), 0.5, False))
+    learner.replay.set_labels(np.array([0, 1]), np.array([7.0, 9.0]), iteration=-5)
+    learner.replay.set_labels(np.array([1]), np.array([9.0]), iteration=-2)
+    # Iteration 2: no refresh is due, the stored labels are trained toward as they are.
+    targets = learner._batch_targets([], np.array([0, 1]), [learner.replay.transition(0),
+                                     learner.replay.transition(1)], None)  # fmt: skip
+    np.testing.assert_array_equal(targets, [7.0, 9.0])
+    learner.iteration = 3  # due: slot 0 holds the oldest label (-5)
+    replayed = [learner.replay.transition(0), learner.replay.transition(1)]
+    fresh_label = float(learner._targets(replayed[:1])[0])
+    targets = learner._batch_targets([], np.array([0, 1]), replayed, None)
+    np.testing.assert_allclose(targets, [fresh_label, 9.0], rtol=1e-6)
+    labels, iterations = learner.replay.labels(np.array([0, 1]))
+    np.testing.assert_allclose(labels, [fresh_label, 9.0], rtol=1e-6)
+    np.testing.assert_array_equal(iterations, [3, -2])
+
+
+def test_stored_targets_state_round_trip_continues_identically():
+    cfg = config(replay_batch=2, replay_targets="stored", label_refresh=2, lr=0.01)
+    first = GSLearner(FakeQNet(seed=0), cfg, CPU)
+    steps = [transition(i, Action(i % 3, i % 4, i + 2, i), 0.5, i % 4 == 3) for i in range(8)]
+    for t in steps[:4]:
+        first.update(t, progress=0.3)
+    second = GSLearner(FakeQNet(seed=1), cfg, CPU)
+    second.load_state_dict(copy.deepcopy(first.state_dict()))
+    assert [first.update(t) for t in steps[4:]] == [second.update(t) for t in steps[4:]]
+    for memory in (first.replay, second.replay):
+        assert not np.isnan(memory.labels(np.arange(len(memory)))[0]).any()
+    np.testing.assert_array_equal(
+        first.replay.labels(np.arange(8))[0], second.replay.labels(np.arange(8))[0]
+    )
+
+
 # --- the classification baseline --------------------------------------------------------------
 
 

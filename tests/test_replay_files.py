@@ -35,7 +35,9 @@ from gsctl.train.replay_files import (
 def _memory(transitions, capacity=8):
     replay = PrioritizedReplay(capacity=capacity, alpha=0.6, eps=1e-3, seed=3)
     for i, t in enumerate(transitions):
-        replay.add(t, priority=0.1 * (i + 1))
+        # Every other transition keeps a stored-target label, the rest none.
+        label = None if i % 2 else 0.25 * i - 0.5
+        replay.add(t, priority=0.1 * (i + 1), label=label, iteration=3 * i)
     return replay
 
 
@@ -71,6 +73,8 @@ def _same(a: PrioritizedReplay, b: PrioritizedReplay) -> None:
     for key in ("position", "added", "rng"):
         assert a_state[key] == b_state[key]
     np.testing.assert_array_equal(a_state["priorities"], b_state["priorities"])
+    np.testing.assert_array_equal(a_state["labels"], b_state["labels"])  # NaN where none
+    np.testing.assert_array_equal(a_state["label_iterations"], b_state["label_iterations"])
     for x, y in zip(a_state["items"], b_state["items"], strict=True):
         for key in ("color", "height", "next_color", "next_height"):
             assert x[key].dtype == y[key].dtype
@@ -187,6 +191,20 @@ def test_a_memory_round_trips_bit_for_bit(tmp_path, transition_chain):
         loaded.update_priorities(j, [step, 2.0])
         _add(transitions[step : step + 1], replay, loaded)
     _same(replay, loaded)
+
+
+def test_an_index_written_before_stored_labels_loads_with_none(tmp_path, transition_chain):
+    replay = _memory(transition_chain(5))
+    token = ReplayFiles(tmp_path).save(2, replay.state_dict())
+    path = tmp_path / CHUNK_FOLDER / INDEX_NAME
+    index = json.loads(path.read_text())
+    assert index["labels"] == [-0.5, None, 0.0, None, 0.5]
+    del index["labels"], index["label_iterations"]
+    path.write_text(json.dumps(index))
+    _, loaded = _loaded(tmp_path, 2, token)
+    labels, iterations = loaded.labels(np.arange(5))
+    assert np.isnan(labels).all() and (iterations == -1).all()
+    np.testing.assert_array_equal(loaded.priorities, replay.priorities)
 
 
 def test_a_resumed_run_goes_on_writing_only_its_new_transitions(tmp_path, transition_chain):

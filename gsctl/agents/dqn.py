@@ -20,6 +20,13 @@ One learning step (`GSLearner.update`), the textbook DQN update made pixel-wise:
 Sampling before adding keeps the new transition from being drawn as its own
 replay partner.
 
+With `TrainConfig.replay_targets = "stored"` step 3 computes the new transition's
+target only: a replayed transition is trained toward the label the memory keeps for it
+(the target computed when it was new), and every `label_refresh` updates the replayed
+transition with the oldest label is labelled again with the current weights. The new
+transition enters the memory with its target as its label. This saves the pass over
+every replayed s' (VPG trains toward stored labels; docs/method.md).
+
 The network is in eval mode (batch-norm running statistics) whenever it is
 evaluated for acting or for targets, and in train mode for the update.
 
@@ -196,7 +203,9 @@ class PixelwiseLearner:
         self._kept = None
         known = None if transition is None else future
         targets = torch.as_tensor(
-            self._targets(batch, known), dtype=torch.float32, device=self.device
+            self._batch_targets(fresh, indices, replayed, known),
+            dtype=torch.float32,
+            device=self.device,
         )
         sample_weights = torch.as_tensor(
             np.concatenate([[1.0] * len(fresh), weights]), dtype=torch.float32, device=self.device
@@ -222,7 +231,8 @@ class PixelwiseLearner:
         errors = self._errors(predicted.detach(), targets)
         self.replay.update_priorities(indices, errors[len(fresh) :])
         if transition is not None:
-            self.replay.add(transition, priority=float(errors[0]))
+            label = float(targets[0]) if train.replay_targets == "stored" else None
+            self.replay.add(transition, float(errors[0]), label, self.iteration)
         else:
             self._kept = None  # the kept maps belong to a replayed state, not the next one
         self.iteration += 1
@@ -232,6 +242,35 @@ class PixelwiseLearner:
     def target(self, reward: float, next_obs: Observation, done: bool) -> float:
         """The value the executed pixel is trained toward."""
         raise NotImplementedError
+
+    def _batch_targets(
+        self,
+        fresh: list[Transition],
+        indices: np.ndarray,
+        replayed: list[Transition],
+        future: float | None,
+    ) -> np.ndarray:
+        """(B,) targets of the new transitions followed by the replayed ones.
+
+        With `replay_targets = "recompute"` every target is computed now. With "stored" a
+        replayed transition is trained toward its stored label; those without one, and
+        every `label_refresh` updates the one whose label is oldest, are labelled now and
+        the memory keeps the new labels.
+        """
+        train = self.config.train
+        if train.replay_targets == "recompute":
+            return self._targets([*fresh, *replayed], future)
+        labels, ages = self.replay.labels(indices)
+        due = np.isnan(labels)
+        period = train.label_refresh
+        if period > 0 and self.iteration % period == 0 and (~due).any():
+            oldest = np.where(due, np.iinfo(np.int64).max, ages).argmin()
+            due[oldest] = True
+        relabel = [t for t, d in zip(replayed, due, strict=True) if d]
+        computed = self._targets([*fresh, *relabel], future)
+        labels[due] = computed[len(fresh) :]
+        self.replay.set_labels(indices[due], labels[due], self.iteration)
+        return np.concatenate([computed[: len(fresh)], labels]).astype(np.float32)
 
     def state_dict(self) -> dict[str, Any]:
         """Network, optimizer, replay (with its RNG), iteration and progress.

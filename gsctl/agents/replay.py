@@ -126,6 +126,10 @@ class PrioritizedReplay:
         # Stored transitions hold read-only arrays and float16 heights (`_compact`).
         self._items: list[Transition | None] = [None] * capacity
         self._priorities = np.zeros(capacity, dtype=np.float64)
+        # The stored labels of `train.replay_targets = "stored"`: NaN where none, with the
+        # update iteration that computed each (-1 where none).
+        self._labels = np.full(capacity, np.nan, dtype=np.float64)
+        self._label_iterations = np.full(capacity, -1, dtype=np.int64)
         self._size = 0
         self._position = 0
         self._added = 0
@@ -144,13 +148,22 @@ class PrioritizedReplay:
         scaled = self._priorities[: self._size] ** self.alpha
         return scaled / scaled.sum()
 
-    def add(self, transition: Transition, priority: float | None = None) -> int:
+    def add(
+        self,
+        transition: Transition,
+        priority: float | None = None,
+        label: float | None = None,
+        iteration: int = -1,
+    ) -> int:
         """Store a transition; returns its slot.
 
         Args:
             transition: The experience to keep.
             priority: Its |TD error| when known (eps is added); None gives it the
                 largest priority in memory, so it is replayed soon (1 + eps when empty).
+            label: The target it was just trained toward, kept for stored-target replay;
+                None keeps none.
+            iteration: The learner update that computed `label`.
         """
         if priority is None:
             p = float(self._priorities[: self._size].max()) if self._size else 1.0 + self.eps
@@ -159,6 +172,8 @@ class PrioritizedReplay:
         slot = self._position
         self._items[slot] = self._compact(transition)
         self._priorities[slot] = p
+        self._labels[slot] = np.nan if label is None else float(label)
+        self._label_iterations[slot] = -1 if label is None else int(iteration)
         self._position = (self._position + 1) % self.capacity
         self._size = min(self._size + 1, self.capacity)
         self._added += 1
@@ -195,6 +210,18 @@ class PrioritizedReplay:
             raise IndexError(f"replay slot out of range 0..{self._size - 1}: {indices.tolist()}")
         self._priorities[indices] = errors + self.eps
 
+    def labels(self, indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The stored labels of the given slots (NaN where none) and the update iterations
+        that computed them (-1 where none)."""
+        indices = np.asarray(indices, dtype=np.int64)
+        return self._labels[indices].copy(), self._label_iterations[indices].copy()
+
+    def set_labels(self, indices: np.ndarray, labels: np.ndarray, iteration: int) -> None:
+        """Keep new labels for the given slots, computed at update `iteration`."""
+        indices = np.asarray(indices, dtype=np.int64)
+        self._labels[indices] = np.asarray(labels, dtype=np.float64)
+        self._label_iterations[indices] = int(iteration)
+
     def transition(self, index: int) -> Transition:
         """The transition stored in a slot (heights float32)."""
         if not 0 <= index < self._size:
@@ -202,9 +229,10 @@ class PrioritizedReplay:
         return _restored(self._items[index])  # type: ignore[arg-type]
 
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue identically: items, priorities, position, RNG state,
-        and `added`, the transitions ever added (which numbers each slot's item in the order
-        of addition, for gsctl.train.replay_files).
+        """Everything needed to continue identically: items, priorities, stored labels and
+        the iterations that computed them, position, RNG state, and `added`, the transitions
+        ever added (which numbers each slot's item in the order of addition, for
+        gsctl.train.replay_files).
 
         Items are plain dicts: `color`, `next_color` (H, W, 3) uint8, `height`,
         `next_height` (H, W) float16 metres, `action` (kind, rotation, row, col), `reward`,
@@ -217,6 +245,8 @@ class PrioritizedReplay:
             "eps": self.eps,
             "items": [_item(item) for item in self._items[: self._size]],  # type: ignore[arg-type]
             "priorities": self._priorities[: self._size].copy(),
+            "labels": self._labels[: self._size].copy(),
+            "label_iterations": self._label_iterations[: self._size].copy(),
             "position": self._position,
             "added": self._added,
             "rng": self._rng.bit_generator.state,
@@ -256,6 +286,14 @@ class PrioritizedReplay:
             )
         self._priorities = np.zeros(self.capacity, dtype=np.float64)
         self._priorities[: len(items)] = priorities
+        # A state saved before labels existed has none: they are computed when needed.
+        self._labels = np.full(self.capacity, np.nan, dtype=np.float64)
+        self._label_iterations = np.full(self.capacity, -1, dtype=np.int64)
+        if state.get("labels") is not None:
+            self._labels[: len(items)] = np.asarray(state["labels"], dtype=np.float64)
+            self._label_iterations[: len(items)] = np.asarray(
+                state["label_iterations"], dtype=np.int64
+            )
         self._size = len(items)
         self._position = int(state["position"]) % self.capacity
         # A state saved before `added` existed numbers its items from 0.

@@ -115,6 +115,10 @@ PRESETS: tuple[str, ...] = ("paper", "lite", "smoke")
 
 METHODS: tuple[str, ...] = ("gs", "baseline")
 """Learners: G&S deep Q-learning and the paper's supervised baseline."""
+REPLAY_TARGETS: tuple[str, ...] = ("recompute", "stored")
+"""What a replayed transition is trained toward (`train.replay_targets`)."""
+NULL_TARGETS: tuple[str, ...] = ("bootstrap", "reward")
+"""What an action that changed nothing is trained toward (`train.null_target`)."""
 
 POLICIES: tuple[str, ...] = ("learned", "heuristic", "random")
 """Policies an evaluation can run."""
@@ -408,12 +412,21 @@ class TrainConfig:
     """Use a target network for the bootstrap term (double DQN)."""
     target_sync: int = 200
     """Iterations between target-network syncs when double_q is on."""
+    replay_targets: str = "recompute"
+    """What a replayed transition is trained toward: 'recompute' evaluates r + gamma max
+    Q(s') with the current weights at every replay (0.2.0: a full pass over s' per replayed
+    transition); 'stored' trains toward the label the memory keeps for it, computed when it
+    was last trained on as the new transition or relabelled (VPG keeps the first label)."""
+    label_refresh: int = 4
+    """With replay_targets 'stored': every this many updates the replayed transition of the
+    batch whose label is oldest is labelled anew with the current weights (one pass over
+    its s'); 0 never relabels, as VPG."""
     reuse_target_maps: bool = True
     """Act on the Q maps made for the last update's target (one step old, as VPG): a pass fewer."""
     actor_bootstrap: bool = True
     """With actors: a new transition's max Q(s') is the one its actor computed to decide on
     s' (weights an episode or two old) rather than a learner pass over s'; a pass fewer.
-    Replayed targets are always recomputed; False bootstraps on the learner's weights."""
+    False bootstraps on the learner's weights."""
     slide_rewards: bool = True
     """Slides that change the scene earn RewardConfig.slide_changed; False is the ablation."""
     slide_gain: bool = False
@@ -530,12 +543,18 @@ class Config:
         A config saved before `sim.planning_checks` existed used `sim.planning_time` as the
         search's time limit; it now is a safety cap only, so such a config gets the current
         default cap (and the default check budget), not its old limit. A config of gsctl
-        0.1 with separate evaluation-rule fields gets the equivalent `eval.rules`.
+        0.1 with separate evaluation-rule fields gets the equivalent `eval.rules`. A config
+        saved before `train.replay_targets` existed gets "recompute", what it ran with,
+        whatever the default.
         """
         sim = data.get("sim") if isinstance(data, dict) else None
         if isinstance(sim, dict) and "planning_checks" not in sim:
             sim = {**sim, "planning_time": SimConfig().planning_time}
             data = {**data, "sim": sim}
+        train = data.get("train") if isinstance(data, dict) else None
+        if isinstance(train, dict) and "replay_targets" not in train:
+            # Written before the field: that learner recomputed every replayed target.
+            data = {**data, "train": {**train, "replay_targets": "recompute"}}
         section = data.get("eval") if isinstance(data, dict) else None
         if isinstance(section, dict) and any(k in section for k in LEGACY_RULE_FIELDS):
             kept = {k: v for k, v in section.items() if k not in LEGACY_RULE_FIELDS}

@@ -20,7 +20,16 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-from gsctl.core.config import BACKBONES, FEEDS, METHODS, OBJECT_SETS, Config, ConfigError
+from gsctl.core.config import (
+    BACKBONES,
+    FEEDS,
+    METHODS,
+    NULL_TARGETS,
+    OBJECT_SETS,
+    REPLAY_TARGETS,
+    Config,
+    ConfigError,
+)
 
 SECTIONS: tuple[str, ...] = ("workspace", "sim", "rewards", "model", "train", "eval")
 """The sections of a Config that `--set section.field=value` can name."""
@@ -40,6 +49,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "train.updates_per_step": (1, math.inf),
     "train.replay_capacity": (1, math.inf),
     "train.replay_batch": (0, math.inf),
+    "train.label_refresh": (0, math.inf),
     "train.checkpoint_every": (0, math.inf),
     "sim.change_area_m2": (0.0, math.inf),
     "sim.change_height_m": (0.0, math.inf),
@@ -54,7 +64,8 @@ POSITIVE: frozenset[str] = frozenset({"train.lr", "train.huber_delta", "sim.time
 
 CHOICES: dict[str, tuple[str, ...]] = {
     "train.method": METHODS,
-    "train.null_target": ("bootstrap", "reward"),
+    "train.null_target": NULL_TARGETS,
+    "train.replay_targets": REPLAY_TARGETS,
     "sim.feed": FEEDS,
     "sim.object_set": OBJECT_SETS,
     "model.backbone": BACKBONES,

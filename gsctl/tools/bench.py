@@ -7,7 +7,10 @@ under its plain name (e.g. `decision_ms`) with `<name>_min` and `<name>_max` bes
                              (QNetwork.q_maps, inference mode) and the argmax;
     train_step_ms            one learner update (agents.factory.build_learner, the preset's method):
                              targets, forward and backward on the new transition plus
-                             `train.replay_batch` replayed ones, SGD step;
+                             `train.replay_batch` replayed ones, SGD step; the mean of a
+                             block of `train.label_refresh` updates. `train_step_recompute_ms`
+                             and `train_step_stored_ms` are the same with each value of
+                             `train.replay_targets` (train_step_ms is the preset's);
     sim_grasp_s, sim_slide_s one primitive in a BENCH_OBJECTS-object clutter, planning
                              included: the heuristic policy's grasp, and a slide started
                              on free belt next to an object and pushing into it;
@@ -28,6 +31,7 @@ same run; above 1 is better for speed ratios:
                              `bf16_q_max_abs_diff`, the largest Q difference it causes, and
                              `bf16_q_max_rel_diff`, that over the largest |Q|);
     channels_last_ratio      contiguous forward time / channels-last forward time;
+    stored_targets_ratio     learner update time with recomputed / with stored replay targets;
     bn_fold_ratio            forward time with eval-mode batch norms run as their own pass /
                              folded into the preceding convolutions (`ModelConfig.fold_bn`),
                              with `bn_fold_q_max_abs_diff`, the largest Q difference;
@@ -63,7 +67,7 @@ from gsctl.agents.heuristic import FINGERTIP_RADIUS_M, OCCUPIED_M, HeuristicPoli
 from gsctl.agents.policy import Observation, Policy
 from gsctl.agents.replay import Transition
 from gsctl.core.actions import GRASP, LEFT_SLIDE, RIGHT_SLIDE, Action, slide_direction
-from gsctl.core.config import Config
+from gsctl.core.config import REPLAY_TARGETS, Config
 from gsctl.core.hosts import machine_line
 from gsctl.core.progress import ProgressHook
 from gsctl.core.results import atomic_write_text
@@ -97,6 +101,8 @@ SLIDE_GAP_M = 0.01
 SERIES: tuple[tuple[str, str], ...] = (
     ("decision_ms", "ms"),
     ("train_step_ms", "ms"),
+    ("train_step_recompute_ms", "ms"),
+    ("train_step_stored_ms", "ms"),
     ("sim_grasp_s", "s"),
     ("sim_slide_s", "s"),
     ("sim_action_s", "s"),
@@ -109,6 +115,7 @@ SERIES: tuple[tuple[str, str], ...] = (
     ("bf16_q_max_abs_diff", "Q"),
     ("bf16_q_max_rel_diff", "of max |Q|"),
     ("channels_last_ratio", "x"),
+    ("stored_targets_ratio", "x"),
     ("bn_fold_ratio", "x"),
     ("bn_fold_q_max_abs_diff", "Q"),
     ("memory_efficient_ratio", "x"),
@@ -228,20 +235,27 @@ def _random_transition(pixels: int, rotations: int, rng: np.random.Generator) ->
 
 
 def measure_train_step(config: Config, device: torch.device, repeat: int) -> list[float]:
-    """Milliseconds of one learner update, with the replay already holding enough transitions."""
+    """Milliseconds of one learner update, with the replay already holding enough transitions.
+
+    Each repetition is the mean over a block of `train.label_refresh` updates (at least
+    one), so that with stored replay targets every block holds one relabelling, as a run
+    does on average.
+    """
     learner = build_learner(config.with_overrides(train={"seed": BENCH_SEED}), device)
     rng = np.random.default_rng(BENCH_SEED)
     pixels, rotations = config.workspace.pixels, config.model.rotations
-    # Enough updates that every timed one replays `replay_batch` stored transitions.
+    # Enough updates that every timed one replays `replay_batch` labelled transitions.
     for _ in range(config.train.replay_batch + WARMUP):
         learner.update(_random_transition(pixels, rotations, rng))
+    block = max(1, config.train.label_refresh)
     times = []
     for _ in range(repeat):
-        transition = _random_transition(pixels, rotations, rng)
+        transitions = [_random_transition(pixels, rotations, rng) for _ in range(block)]
         start = time.perf_counter()
-        learner.update(transition)
+        for transition in transitions:
+            learner.update(transition)
         synchronize(device)
-        times.append(time.perf_counter() - start)
+        times.append((time.perf_counter() - start) / block)
     return [1e3 * t for t in times]
 
 
@@ -438,9 +452,16 @@ def _measure_all(
         for name, values in measure_forward_ratios(qnet, repeat, dev, log).items():
             add_series(results, name, values)
     if "train" in parts:
-        log("train step ...")
-        add_series(results, "train_step_ms", measure_train_step(config, dev, repeat))
-        log(f"  {results['train_step_ms']:.1f} ms")
+        steps = {}
+        for mode in REPLAY_TARGETS:
+            log(f"train step ({mode} replay targets) ...")
+            moded = config.with_overrides(train={"replay_targets": mode})
+            steps[mode] = measure_train_step(moded, dev, repeat)
+            add_series(results, f"train_step_{mode}_ms", steps[mode])
+            log(f"  {results[f'train_step_{mode}_ms']:.1f} ms")
+        add_series(results, "train_step_ms", steps[config.train.replay_targets])
+        ratios = [r / s for r, s in zip(steps["recompute"], steps["stored"], strict=True)]
+        add_series(results, "stored_targets_ratio", ratios)
     if "sim" in parts:
         _measure_sim_parts(results, config, qnet, repeat, log, progress)
     if "memory" in parts:

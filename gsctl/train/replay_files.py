@@ -6,7 +6,8 @@ lite transitions) took 8.5% of a sequential lite run's time, to store the 20-odd
 transitions one episode adds. So the memory is split, in the run's checkpoints/replay/:
 
     index.json                  the memory less its transitions: capacity, alpha, eps,
-                                priorities, ring position, random state, `added`
+                                priorities, stored-target labels and the updates that
+                                computed them, ring position, random state, `added`
                                 (transitions ever added), `chunks` (the files that hold
                                 the transitions), and the `episode` and `token` of the
                                 latest.pt it belongs to;
@@ -260,6 +261,9 @@ def _check_chunk(path: Path, arrays: dict[str, np.ndarray], count: int) -> None:
 
 def _index_data(episode: int, token: str, state: dict[str, Any], chunks: list[_Chunk]) -> str:
     """The text of index.json for a memory less its transitions."""
+    size = len(state["priorities"])
+    labels = np.asarray(state.get("labels", np.full(size, np.nan)), dtype=np.float64)
+    iterations = state.get("label_iterations", np.full(size, -1))
     data = {
         "format": REPLAY_FORMAT,
         "version": REPLAY_VERSION,
@@ -272,6 +276,9 @@ def _index_data(episode: int, token: str, state: dict[str, Any], chunks: list[_C
         "added": int(state["added"]),
         # JSON writes a float's shortest repr, which reads back bit for bit.
         "priorities": np.asarray(state["priorities"], dtype=np.float64).tolist(),
+        # Stored-target labels, null where a transition has none.
+        "labels": [None if np.isnan(v) else v for v in labels.tolist()],
+        "label_iterations": np.asarray(iterations, dtype=np.int64).tolist(),
         "rng": state["rng"],
         "chunks": [[int(first), int(last), name] for first, last, name in chunks],
     }
@@ -311,6 +318,23 @@ def _read_index(path: Path) -> dict[str, Any]:
         field(key, number, "a number")
     field("priorities", lambda v: isinstance(v, list) and all(map(number, v)), "a list of numbers")
     field("rng", lambda v: isinstance(v, dict), "a random state")
+    size = len(data["priorities"])
+    if "labels" in data:  # absent from indexes written before stored-target replay
+        field(
+            "labels",
+            lambda v: isinstance(v, list) and len(v) == size
+            and all(x is None or number(x) for x in v),
+            f"a list of {size} numbers or nulls",
+        )  # fmt: skip
+        field(
+            "label_iterations",
+            lambda v: isinstance(v, list) and len(v) == size and all(map(integer, v)),
+            f"a list of {size} integers",
+        )
+        data["labels"] = np.array(
+            [np.nan if x is None else x for x in data["labels"]], dtype=np.float64
+        )
+        data["label_iterations"] = np.array(data["label_iterations"], dtype=np.int64)
 
     def chunk(value: Any) -> bool:
         if not (isinstance(value, list) and len(value) == 3 and isinstance(value[2], str)):
@@ -471,6 +495,9 @@ class ReplayFiles:
         memory: dict[str, Any] = {key: int(state[key]) for key in ("capacity", "position", "added")}
         memory.update(alpha=float(state["alpha"]), eps=float(state["eps"]))
         memory["priorities"] = np.asarray(state["priorities"], dtype=np.float64)
+        for key in ("labels", "label_iterations"):
+            if key in state:
+                memory[key] = state[key]
         memory["rng"] = state["rng"]
         memory["items"] = [by_number[n] for n in numbers]
         if path == self.previous:
