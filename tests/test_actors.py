@@ -254,18 +254,17 @@ def test_more_actors_than_cpus_warn_and_use_the_cpus():
 
 
 @pytest.mark.slow
-def test_the_throughput_benchmark_trains_both_ways_and_reports_their_ratio():
+def test_the_throughput_benchmark_trains_three_ways_and_reports_their_ratios():
     results = measure_throughput(smoke(), 3.0, lambda line: None)
-    for name in ("iterations_per_hour_sequential", "iterations_per_hour_actors"):
-        assert results[name] > 0, name
+    for way in ("reference", "sequential", "actors"):
+        assert results[f"iterations_per_hour_{way}"] > 0, way
+        assert results[f"throughput_episodes_{way}"] >= 1, way
     assert results["updates_per_hour_actors"] == results["iterations_per_hour_actors"]
     ratio = results["iterations_per_hour_actors"] / results["iterations_per_hour_sequential"]
     assert results["throughput_ratio"] == pytest.approx(ratio)
+    speedup = results["iterations_per_hour_actors"] / results["iterations_per_hour_reference"]
+    assert results["speedup_vs_reference"] == pytest.approx(speedup)
     assert results["throughput_actors"] == usable_cpus()
-    assert (
-        results["throughput_episodes_sequential"] >= 1
-        and results["throughput_episodes_actors"] >= 1
-    )
     for name in ("throughput_learner_wait_fraction", "throughput_actor_busy_fraction"):
         assert 0.0 < results[name] < 1.0, name
 

@@ -99,7 +99,7 @@ def _without_wall(rows):
         return None if isinstance(value, float) and math.isnan(value) else value
 
     def plain(row):
-        return {k: same(v) for k, v in row.items() if k not in ("wall_s", "steps")}
+        return {k: same(v) for k, v in row.items() if k not in ("wall_s", "node", "steps")}
 
     return [{**plain(r), "steps": [plain(step) for step in r["steps"]]} for r in rows]
 

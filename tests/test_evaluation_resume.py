@@ -26,7 +26,7 @@ def _run(*args: str | Path) -> subprocess.CompletedProcess:
 
 
 def _without_wall(rows: list[dict[str, str]]) -> list[dict[str, str]]:
-    return [{k: v for k, v in row.items() if k != "wall_s"} for row in rows]
+    return [{k: v for k, v in row.items() if k not in ("wall_s", "node")} for row in rows]
 
 
 def _rows_in(path: Path) -> int:
@@ -86,6 +86,6 @@ def test_a_killed_worker_is_replaced_and_its_episode_played_again():
     parallel = evaluate(spec, jobs, workers=2, progress=kill_one_worker)
     assert killed
     # repr: an undefined metric (NaN) reads the same on both sides.
-    assert repr([{k: v for k, v in r.items() if k != "wall_s"} for r in parallel]) == repr(
-        [{k: v for k, v in r.items() if k != "wall_s"} for r in alone]
-    )
+    assert repr(
+        [{k: v for k, v in r.items() if k not in ("wall_s", "node")} for r in parallel]
+    ) == repr([{k: v for k, v in r.items() if k not in ("wall_s", "node")} for r in alone])

@@ -38,6 +38,18 @@ def _probe(address: str) -> None:
         raise ClusterError(f"cannot reach the Ray cluster at {address} ({exc})") from None
 
 
+NODE_ID_DIGITS = 12
+"""Hex digits of a Ray node id that name the node in episode rows."""
+
+
+def node_id() -> str:
+    """The Ray node this process runs on (the first NODE_ID_DIGITS hex digits of its id),
+    or "" when it is not part of a Ray session."""
+    if not ray.is_initialized():
+        return ""
+    return ray.get_runtime_context().get_node_id()[:NODE_ID_DIGITS]
+
+
 @contextmanager
 def ray_session(address: str | None, cpus: int) -> Iterator[None]:
     """Ray for the duration of a command: a local instance with `cpus` CPUs (stopped on

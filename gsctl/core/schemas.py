@@ -28,7 +28,7 @@ EVAL_EPISODE_COLUMNS: tuple[str, ...] = _columns(
     """
     category scenario episode seed objects placed actions grasps grasp_successes slides
     slide_changes completed success_rate grasp_success wall_s action_efficiency removed
-    policy end rules
+    policy end rules node
     """
 )
 """episodes.csv columns: the original contract first, then additions (docs/formats.md)."""
@@ -72,7 +72,7 @@ TRAIN_EPISODE_COLUMNS: tuple[str, ...] = _columns(
     """
     episode objects placed actions grasps grasp_successes slides slide_changes
     success_rate grasp_success epsilon wall_s completed iterations loss_mean actor
-    weights_version
+    weights_version node
     """
 )
 """Training episodes.csv columns: the contract first, then additions."""

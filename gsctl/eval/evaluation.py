@@ -33,7 +33,7 @@ from gsctl.agents.heuristic import HeuristicPolicy, RandomPolicy
 from gsctl.agents.policy import Decision, Observation, Policy, epsilon_greedy
 from gsctl.agents.replay import Transition
 from gsctl.agents.rules import PAPER, parse_rules
-from gsctl.core.cluster import ray_session
+from gsctl.core.cluster import node_id, ray_session
 from gsctl.core.config import (
     BLOCKS,
     COMPLICATED,
@@ -485,6 +485,7 @@ def evaluate_episode(
         "end": result.end,
         "rules": rules,
         "wall_s": result.wall_s,
+        "node": "",
         "steps": [{**where, **fields} for fields in steps.rows],
     }
 
@@ -523,8 +524,9 @@ class EpisodeWorker:
         self.env = GraspSlideEnv(spec.config)
 
     def play(self, job: EpisodeJob) -> dict[str, Any]:
-        """The episodes.csv row of one job."""
-        return evaluate_episode(self.env, self.policy, job, self.spec.kind, self.rules, self.hooks)
+        """The episodes.csv row of one job, naming the Ray node that played it."""
+        row = evaluate_episode(self.env, self.policy, job, self.spec.kind, self.rules, self.hooks)
+        return {**row, "node": node_id()}
 
 
 def evaluate(

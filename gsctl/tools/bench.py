@@ -122,10 +122,12 @@ SERIES: tuple[tuple[str, str], ...] = (
     ("memory_standard_mb", "MiB"),
     ("memory_efficient_mb", "MiB"),
     ("memory_efficient_speed_ratio", "x"),
+    ("iterations_per_hour_reference", "/h"),
     ("iterations_per_hour_sequential", "/h"),
     ("iterations_per_hour_actors", "/h"),
     ("updates_per_hour_actors", "/h"),
     ("throughput_ratio", "x"),
+    ("speedup_vs_reference", "x"),
     ("throughput_learner_wait_fraction", "of wall"),
     ("throughput_actor_busy_fraction", "of wall"),
 )
@@ -140,6 +142,7 @@ SETTINGS: tuple[str, ...] = (
     "memory_padded_px",
     "throughput_seconds",
     "throughput_actors",
+    "throughput_episodes_reference",
     "throughput_episodes_sequential",
     "throughput_episodes_actors",
 )
@@ -542,7 +545,8 @@ def run_bench(
             for the paper preset on a CPU, whose simulated episode takes many minutes.
         throughput_seconds: wall seconds of each training run of "throughput".
         progress: told of the long parts' units in place of their lines (tasks
-            `simulation`, `episode`, `memory`, `throughput sequential`, `throughput actors`),
+            `simulation`, `episode`, `memory`, `throughput reference`, `throughput sequential`,
+            `throughput actors`),
             or None.
 
     Returns:

@@ -1,5 +1,6 @@
 """The throughput part of `gsctl bench` (`--only throughput`): training iterations per hour
-of the sequential loop and of actors on Ray, each trained for the same wall time."""
+of 0.2.0's learner, of today's sequential loop and of actors on Ray, each trained for the
+same wall time."""
 
 from __future__ import annotations
 
@@ -18,12 +19,15 @@ from gsctl.tools.bench_timing import BENCH_SEED
 from gsctl.train.training import EpisodeReport, Trainer
 
 THROUGHPUT_KEYS: tuple[str, ...] = (
+    "iterations_per_hour_reference",
     "iterations_per_hour_sequential",
     "iterations_per_hour_actors",
     "updates_per_hour_actors",
     "throughput_ratio",
+    "speedup_vs_reference",
     "throughput_seconds",
     "throughput_actors",
+    "throughput_episodes_reference",
     "throughput_episodes_sequential",
     "throughput_episodes_actors",
     "throughput_learner_wait_fraction",
@@ -31,7 +35,12 @@ THROUGHPUT_KEYS: tuple[str, ...] = (
 )
 """The figures and settings of the "throughput" part (absent unless it is asked for)."""
 THROUGHPUT_SECONDS = 300.0
-"""Wall seconds of each of the two training runs of the throughput measurement."""
+"""Wall seconds of each of the three training runs of the throughput measurement."""
+REFERENCE: dict[str, dict[str, object]] = {"train": {"replay_targets": "recompute"}}
+"""The settings that make the preset train as gsctl 0.2.0 did: the sequential loop with
+every replayed target recomputed."""
+FAST: dict[str, dict[str, object]] = {"train": {"replay_targets": "stored"}}
+"""The settings of the faster learner, measured sequentially and with actors."""
 
 
 def _train_for(
@@ -75,17 +84,20 @@ def measure_throughput(
     log: Callable[[str], None],
     progress: ProgressHook | None = None,
 ) -> dict[str, float]:
-    """Training iterations per hour of wall clock, sequential and with actors, in one run.
+    """Training iterations per hour of wall clock three ways, in one run.
 
-    Both train the preset from the same seed for the same wall time, torch on one thread
-    in the learner (as training runs share the cores): first the sequential loop, then
-    one actor per usable CPU on a local Ray instance (started and stopped inside the
-    measured time, as a user's run starts it). An iteration is one collected transition;
-    with actors each is trained on `updates_per_step` times.
+    All three train the preset from the same seed for the same wall time, torch on one
+    thread in the learner (as training runs share the cores): `reference`, 0.2.0's
+    sequential learner (REFERENCE); `sequential`, the sequential loop with the faster
+    learner (FAST); `actors`, the same with one actor per usable CPU on a local Ray
+    instance (started and stopped inside the measured time, as a user's run starts it).
+    An iteration is one collected transition; with actors each is trained on
+    `updates_per_step` times.
 
     Returns:
-        iterations_per_hour_sequential, iterations_per_hour_actors,
-        updates_per_hour_actors, throughput_ratio (actors / sequential), the settings
+        iterations_per_hour_reference, iterations_per_hour_sequential,
+        iterations_per_hour_actors, updates_per_hour_actors, throughput_ratio (actors /
+        sequential), speedup_vs_reference (actors / reference), the settings
         throughput_seconds, throughput_actors and the episodes each run learned from,
         and where the actors run's time went: throughput_learner_wait_fraction (of its
         wall time the learner waited for the next transition) and
@@ -93,41 +105,51 @@ def measure_throughput(
         from, over actors x wall time; episodes still in flight at the end not counted).
 
     Each training episode is a line to `log`, or with `progress` an update of the task
-    `throughput sequential` or `throughput actors` (in seconds of the budget).
+    `throughput reference`, `throughput sequential` or `throughput actors` (in seconds
+    of the budget).
     """
     actors = usable_cpus()
     base = config.with_overrides(train={"seed": BENCH_SEED, "episodes": 100_000, "device": "cpu"})
+    runs = {
+        "reference": base.with_overrides(train=REFERENCE["train"]),
+        "sequential": base.with_overrides(train=FAST["train"]),
+        "actors": base.with_overrides(train={**FAST["train"], "actors": actors}),
+    }
+    trained: dict[str, tuple[int, int, float]] = {}
+    learner_waited_s = actors_played_s = 0.0
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         with tempfile.TemporaryDirectory(prefix="gsctl-throughput-") as tmp:
-            log(f"throughput: sequential training for {seconds:.0f} s ...")
-            seq, seq_s = _train_for(
-                base, seconds, Path(tmp) / "seq", log, progress, "throughput sequential"
-            )
-            seq_iterations, seq_episodes = int(seq.learner.iteration), seq.episode
-            log(f"  {seq_iterations} iterations, {seq_episodes} episodes in {seq_s:.0f} s")
-            log(f"throughput: {actors} actors and a learner for {seconds:.0f} s ...")
-            parallel = base.with_overrides(train={"actors": actors})
-            act, act_s = _train_for(
-                parallel, seconds, Path(tmp) / "act", log, progress, "throughput actors"
-            )
-            act_iterations, act_episodes = int(act.learner.iteration), act.episode
-            log(f"  {act_iterations} updates, {act_episodes} episodes in {act_s:.0f} s")
+            for name, run in runs.items():
+                who = f"{actors} actors and a learner" if name == "actors" else f"{name} training"
+                log(f"throughput: {who} for {seconds:.0f} s ...")
+                trainer, wall = _train_for(
+                    run, seconds, Path(tmp) / name, log, progress, f"throughput {name}"
+                )
+                trained[name] = (int(trainer.learner.iteration), trainer.episode, wall)
+                if name == "actors":
+                    learner_waited_s, actors_played_s = trainer.waited_s, trainer.played_s
+                log(f"  {trained[name][0]} updates, {trainer.episode} episodes in {wall:.0f} s")
     finally:
         torch.set_num_threads(threads)
-    per_step = parallel.train.updates_per_step
-    sequential = 3600.0 * seq_iterations / seq_s
-    with_actors = 3600.0 * act_iterations / per_step / act_s
+    per_step = runs["actors"].train.updates_per_step
+    reference = 3600.0 * trained["reference"][0] / trained["reference"][2]
+    sequential = 3600.0 * trained["sequential"][0] / trained["sequential"][2]
+    updates, act_episodes, act_s = trained["actors"]
+    with_actors = 3600.0 * updates / per_step / act_s
     return {
+        "iterations_per_hour_reference": reference,
         "iterations_per_hour_sequential": sequential,
         "iterations_per_hour_actors": with_actors,
-        "updates_per_hour_actors": 3600.0 * act_iterations / act_s,
+        "updates_per_hour_actors": 3600.0 * updates / act_s,
         "throughput_ratio": with_actors / sequential if sequential > 0 else math.nan,
+        "speedup_vs_reference": with_actors / reference if reference > 0 else math.nan,
         "throughput_seconds": seconds,
         "throughput_actors": actors,
-        "throughput_episodes_sequential": seq_episodes,
+        "throughput_episodes_reference": trained["reference"][1],
+        "throughput_episodes_sequential": trained["sequential"][1],
         "throughput_episodes_actors": act_episodes,
-        "throughput_learner_wait_fraction": act.waited_s / act_s,
-        "throughput_actor_busy_fraction": act.played_s / (actors * act_s),
+        "throughput_learner_wait_fraction": learner_waited_s / act_s,
+        "throughput_actor_busy_fraction": actors_played_s / (actors * act_s),
     }

@@ -47,6 +47,7 @@ from gsctl.agents.factory import build_learner_for
 from gsctl.agents.policy import Decision, EpsilonGreedyPolicy, Observation, Policy
 from gsctl.agents.replay import Transition
 from gsctl.core.actions import Action, Outcome, succeeded
+from gsctl.core.cluster import node_id
 from gsctl.core.config import Config, RewardConfig
 from gsctl.core.hosts import usable_cpus
 from gsctl.loop.rollout import EpisodeResult, Step, episode_events
@@ -125,6 +126,8 @@ class EpisodeEnd:
     """Objects at the start."""
     wall_s: float
     """The actor's wall-clock seconds for it, reset included."""
+    node: str = ""
+    """The Ray node the actor ran on (gsctl.core.cluster.node_id)."""
 
 
 @dataclass(frozen=True)
@@ -238,7 +241,7 @@ class EpisodeActor:
         policy = _FreshWeights(self, EpsilonGreedyPolicy(self.learner, epsilon))
         events = episode_events(self.env, policy, seed, options, rng)
         result = yield from played_steps(events, self.config, lambda: self.version)
-        yield EpisodeEnd(result.objects, result.wall_s)
+        yield EpisodeEnd(result.objects, result.wall_s, node_id())
 
 
 def played_steps(

@@ -332,6 +332,7 @@ class Trainer(EpisodeHook):
             "loss_mean": float(np.mean(self.losses)) if self.losses else float("nan"),
             "actor": "",
             "weights_version": version,
+            "node": "",
         }
         self.wall_s += result.wall_s
         return row
@@ -621,6 +622,7 @@ class Trainer(EpisodeHook):
             "loss_mean": float(np.mean(flight.losses)) if flight.losses else float("nan"),
             "actor": event.actor,
             "weights_version": flight.weights_version,
+            "node": end.node,
         }
 
     def _report(self, row: dict[str, Any]) -> EpisodeReport:
