@@ -132,6 +132,10 @@ CASES: tuple[Case, ...] = (
         "error: --set train.null_target: expected one of bootstrap, reward, got 'zero'",
     ),
     Case(
+        "bench --preset smoke --only train --set train.replay_targets=cached",
+        "error: --set train.replay_targets: expected one of recompute, stored, got 'cached'",
+    ),
+    Case(
         "train --preset smoke --resume --run-dir DIR/run",
         "error: DIR/run: no config.json here; nothing to resume",
         _empty_run,

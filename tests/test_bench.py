@@ -59,8 +59,9 @@ def check_results(results: dict) -> None:
         assert results[f"{name}_min"] <= results[name] <= results[f"{name}_max"]
     for key in SETTINGS:
         assert key in results or key in THROUGHPUT_KEYS, key
+    assert isinstance(results["settings"], list)
     for key, value in results.items():
-        if key in STRINGS:
+        if key in STRINGS or key == "settings":
             continue
         assert isinstance(value, (int, float)) and not isinstance(value, bool), key
         assert math.isfinite(value) and value > 0, (key, value)
@@ -191,3 +192,16 @@ def test_grasp_targets_the_object() -> None:
     action = grasp_action(lite(), scene())
     assert action.kind == GRASP
     assert 50 <= action.row < 63 and 40 <= action.col < 53
+
+
+def test_set_changes_what_is_measured_and_is_recorded() -> None:
+    results = run_bench(
+        smoke(), "cpu", repeat=1, log=lambda line: None, only=["train"],
+        settings=["train.replay_targets=stored", "model.rotations=2"],
+    )  # fmt: skip
+    assert results["settings"] == ["train.replay_targets=stored", "model.rotations=2"]
+    assert results["rotations"] == 2
+    for key in ("train_step_ms", "train_step_recompute_ms", "train_step_stored_ms"):
+        assert results[key] > 0, key
+    # train_step_ms is the learner the settings name.
+    assert results["train_step_ms"] == results["train_step_stored_ms"]

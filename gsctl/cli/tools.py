@@ -16,6 +16,7 @@ from gsctl.cli.base import (
     PresetName,
     QuietOption,
     RulesOption,
+    SetOption,
     app,
     command_line,
     console,
@@ -78,6 +79,7 @@ def bench(
         typer.Option(min=10.0, help="Wall seconds of each training run of --only throughput."),
     ] = 300.0,
     quiet: QuietOption = False,
+    settings: SetOption = None,
 ) -> None:
     """Measure decision, training-step and simulation speed, and the optimisation ratios."""
     with user_errors():
@@ -94,6 +96,7 @@ def bench(
                 only=only,
                 throughput_seconds=seconds,
                 progress=progress,
+                settings=settings or [],
             )
         console.print(bench_table(results))
         if json_path is not None:

@@ -71,6 +71,7 @@ from gsctl.core.config import REPLAY_TARGETS, Config
 from gsctl.core.hosts import machine_line
 from gsctl.core.progress import ProgressHook
 from gsctl.core.results import atomic_write_text
+from gsctl.core.settings import with_settings
 from gsctl.loop.rollout import EpisodeHook, run_episode
 from gsctl.model.backbones import set_bn_folding
 from gsctl.model.qnet import QNetwork, argmax_action
@@ -531,6 +532,7 @@ def run_bench(
     only: Sequence[str] | None = None,
     throughput_seconds: float = THROUGHPUT_SECONDS,
     progress: ProgressHook | None = None,
+    settings: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Run the measurements and return (and optionally write) the results.
 
@@ -548,10 +550,12 @@ def run_bench(
             `simulation`, `episode`, `memory`, `throughput reference`, `throughput sequential`,
             `throughput actors`),
             or None.
+        settings: `section.field=value` settings applied to `config` first (`--set`),
+            recorded in the results as `settings`.
 
     Returns:
-        {"preset", "device", "machine", "backbone"} strings and numbers: every SERIES name with its
-        `_min` / `_max`, and the SETTINGS.
+        {"preset", "device", "machine", "backbone"} strings, `settings` (the list given),
+        and numbers: every SERIES name with its `_min` / `_max`, and the SETTINGS.
 
     Raises:
         TrainingError: unknown device, or cuda without a GPU.
@@ -559,6 +563,7 @@ def run_bench(
     """
     if repeat < 1:
         raise BenchError(f"--repeat must be at least 1, got {repeat}")
+    config = with_settings(config, list(settings))
     parts = frozenset(only or DEFAULT_PARTS)
     unknown = sorted(parts - set(BENCH_PARTS))
     if unknown:
@@ -576,6 +581,7 @@ def run_bench(
         "pixels": config.workspace.pixels,
         "rotations": config.model.rotations,
         "backbone": config.model.backbone,
+        "settings": list(settings),
     }
     log(f"bench {config.preset} on {results['machine']}, device {dev}, {repeat} repetitions")
     try:
