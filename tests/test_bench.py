@@ -95,6 +95,7 @@ def test_json_and_table_of_synthetic_results(tmp_path: Path) -> None:
         "device": "cpu",
         "machine": "test machine",
         "backbone": "res_lite",
+        "settings": ["sim.solver_iterations=20"],
     }
     for i, (name, _) in enumerate(SERIES, start=1):
         results.update({name: float(i), f"{name}_min": i * 0.5, f"{name}_max": i * 2.0})
@@ -107,6 +108,7 @@ def test_json_and_table_of_synthetic_results(tmp_path: Path) -> None:
     text = table_text(results)
     for column in ("name", "median", "min", "max", "unit"):
         assert column in text
+    assert "--set sim.solver_iterations=20" in text  # the settings measured, beside the figures
     row = next(line for line in text.splitlines() if "decision_ms" in line)
     assert "1" in row and "0.5" in row and "2" in row and "ms" in row
 

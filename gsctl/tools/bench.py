@@ -618,4 +618,6 @@ def bench_table(results: dict[str, Any]) -> Table:
     for name in SETTINGS:
         if name in results:
             table.add_row(name, _fmt(results[name]), "", "", "")
+    if results.get("settings"):
+        table.caption = "--set " + " --set ".join(results["settings"])
     return table
