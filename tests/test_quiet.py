@@ -196,11 +196,13 @@ def test_bench_quiet_prints_the_table_and_the_file_only(tmp_path, monkeypatch):
     args = ["bench", "--preset", "smoke", "--only", "train", "--repeat", "1"]
     loud = runner.invoke(app, [*args, "--json", str(tmp_path / "loud.json")])
     assert loud.exit_code == 0, loud.output
-    assert "bench smoke on" in loud.output and "train step ..." in loud.output
+    assert (
+        "bench smoke on" in loud.output and "train step (stored replay targets) ..." in loud.output
+    )
     assert loud.output.rstrip().endswith(f"wrote {tmp_path / 'loud.json'}")
     quiet = runner.invoke(app, [*args, "--json", str(tmp_path / "quiet.json"), "--quiet"])
     assert quiet.exit_code == 0, quiet.output
-    assert "bench smoke on" not in quiet.output and "train step ..." not in quiet.output
+    assert "bench smoke on" not in quiet.output and "train step (" not in quiet.output
     assert "train_step_ms" in quiet.output
     assert quiet.output.rstrip().endswith(f"wrote {tmp_path / 'quiet.json'}")
     assert json.loads((tmp_path / "quiet.json").read_text())["train_step_ms"] == 2.5
