@@ -74,6 +74,24 @@ def _empty_run(folder: Path) -> None:
     (folder / "run").mkdir()
 
 
+def _shipped_run(folder: Path) -> None:
+    """A run folder whose latest.pt holds weights only, as `gsctl ship` without --full."""
+    import torch
+
+    from gsctl.core.presets import smoke
+    from gsctl.model.qnet import QNetwork
+    from gsctl.train.checkpoints import checkpoint_payload, save_torch
+
+    torch.manual_seed(0)
+    config = smoke()
+    (folder / "run" / "checkpoints").mkdir(parents=True)
+    (folder / "run" / "config.json").write_text(config.to_json())
+    qnet = QNetwork(config.model, config.workspace.pixels)
+    payload = checkpoint_payload(config, qnet.state_dict(), {}, {"episode": 3})
+    del payload["learner"]
+    save_torch(payload, folder / "run" / "checkpoints" / "latest.pt")
+
+
 def _foreign_unfinished(folder: Path) -> None:
     (folder / "o").mkdir()
     (folder / "o" / "unfinished.json").write_text('{"policy": "heuristic"}\n')
@@ -139,6 +157,13 @@ CASES: tuple[Case, ...] = (
         "train --preset smoke --resume --run-dir DIR/run",
         "error: DIR/run: no config.json here; nothing to resume",
         _empty_run,
+    ),
+    Case(
+        "train --resume --run-dir DIR/run",
+        "error: DIR/run/checkpoints/latest.pt: weights only (no optimizer or counters), so the "
+        "run cannot be resumed; start a new run from it with --init DIR/run/checkpoints/latest.pt",
+        _shipped_run,
+        "run/episodes.csv",
     ),
     Case(
         "train --resume --run-dir DIR/run --set train.gamma=0.3",

@@ -19,7 +19,7 @@ from gsctl.core.results import read_csv
 from gsctl.core.schemas import TRAIN_EPISODE_COLUMNS as EPISODE_COLUMNS
 from gsctl.core.schemas import TRAIN_STEP_COLUMNS as STEP_COLUMNS
 from gsctl.loop.rollout import episode_objects, training_reset_options
-from gsctl.train.checkpoints import load_checkpoint, load_learned
+from gsctl.train.checkpoints import load_checkpoint, load_learned, save_torch
 from gsctl.train.run_folder import deferred_interrupts
 from gsctl.train.training import epsilon_for
 
@@ -72,13 +72,21 @@ def test_smoke_train_writes_every_file(tmp_path):
     assert ckpt["progress"]["episode"] == 2
     assert ckpt["progress"]["iteration"] == len(steps)
 
+    assert ckpt["progress"]["machine"]["cores"] >= 1
+    # As if trained elsewhere: the card names the machine the checkpoint recorded.
+    ckpt["progress"]["machine"] = {"cores": 64, "cpu": "the training machine"}
+    save_torch(ckpt, run / "checkpoints" / "latest.pt")
     shipped = tmp_path / "ship" / "policy.pt"
     result = runner.invoke(app, ["ship", str(run), "--out", str(shipped)])
     assert result.exit_code == 0, result.output
     card = json.loads(shipped.with_suffix(".json").read_text())
     assert card["episodes_trained"] == 2 and card["iterations_trained"] == len(steps)
-    assert card["preset"] == "smoke" and card["machine"]["cores"] >= 1
-    assert card["machine"]["torch_threads"] == ckpt["progress"]["torch_threads"] >= 1
+    assert card["preset"] == "smoke"
+    assert card["machine"] == {
+        "cores": 64,
+        "cpu": "the training machine",
+        "torch_threads": ckpt["progress"]["torch_threads"],
+    }
     assert card["config"] == config
     config, qnet = load_learned(str(shipped))
     assert config == smoke().with_overrides(

@@ -203,9 +203,12 @@ def ship_checkpoint(
         values = [float(r[key]) for r in last if r.get(key) not in ("", None)]
         return float(np.mean(values)) if values else None
 
-    # The training process's thread count, not this one's; older checkpoints did not record it.
-    machine = machine_card()
-    machine.pop("torch_threads")
+    # The training process's machine and thread count, not this one's; a checkpoint that
+    # did not record its machine gets this one, marked as such.
+    machine = dict(progress["machine"]) if "machine" in progress else machine_card()
+    machine.pop("torch_threads", None)
+    if "machine" not in progress:
+        machine["recorded"] = False
     if "torch_threads" in progress:
         machine["torch_threads"] = int(progress["torch_threads"])
     card: dict[str, Any] = {

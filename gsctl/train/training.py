@@ -45,7 +45,7 @@ from gsctl.agents.rules import parse_rules
 from gsctl.core.actions import Outcome, outcome_label
 from gsctl.core.cluster import ray_session
 from gsctl.core.config import Config, ConfigError
-from gsctl.core.hosts import usable_cpus
+from gsctl.core.hosts import machine_card, usable_cpus
 from gsctl.core.results import CsvLog, atomic_write_text
 from gsctl.core.schemas import DEMO_COLUMNS, TRAIN_EPISODE_COLUMNS, TRAIN_STEP_COLUMNS
 from gsctl.loop.rollout import (
@@ -237,6 +237,11 @@ class Trainer(EpisodeHook):
         data = load_checkpoint(latest, map_location=str(self.device))
         if data["config"].get("preset") != self.config.preset:
             raise CheckpointError(f"{latest}: checkpoint of another preset")
+        if "learner" not in data:
+            raise CheckpointError(
+                f"{latest}: weights only (no optimizer or counters), so the run cannot be "
+                f"resumed; start a new run from it with --init {latest}"
+            )
         learner_state = dict(data["learner"])
         progress = data["progress"]
         replay = self.replay_files.load(progress["episode"], progress.get("replay_token"))
@@ -291,6 +296,7 @@ class Trainer(EpisodeHook):
             "iteration": int(self.learner.iteration),
             "wall_s": self.wall_s,
             "torch_threads": torch.get_num_threads(),
+            "machine": {k: v for k, v in machine_card().items() if k != "torch_threads"},
             "rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
             "history": list(self.history),
