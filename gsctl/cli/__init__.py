@@ -10,6 +10,8 @@ from gsctl.cli import evaluate  # noqa: F401
 from gsctl.cli import novel  # noqa: F401
 from gsctl.cli import compare  # noqa: F401
 from gsctl.cli import tools  # noqa: F401
+from gsctl.cli import pretrain  # noqa: F401
+from gsctl.cli import scenario  # noqa: F401
 
 # isort: on
 from gsctl.cli.base import app

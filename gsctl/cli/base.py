@@ -156,6 +156,10 @@ SetOption = Annotated[
         "repeatable, applied after the other options (docs/formats.md#config-json).",
     ),
 ]
+ThreadsOption = Annotated[
+    int | None,
+    typer.Option(min=1, help="CPU threads for torch (1 when other jobs share the cores)."),
+]
 QuietOption = Annotated[
     bool, typer.Option("--quiet", help="No progress bar or lines; the table and files only.")
 ]

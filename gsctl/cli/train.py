@@ -19,6 +19,7 @@ from gsctl.cli.base import (
     Method,
     PresetName,
     SetOption,
+    ThreadsOption,
     TimeLeftColumn,
     advance_to,
     app,
@@ -128,10 +129,7 @@ def train(
     init: Annotated[Path | None, flag("init")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="One log line per episode.")] = False,
     gui: Annotated[bool, flag("gui", "--gui")] = False,
-    threads: Annotated[
-        int | None,
-        typer.Option(min=1, help="CPU threads for torch (1 when other jobs share the cores)."),
-    ] = None,
+    threads: ThreadsOption = None,
     actors: Annotated[
         int | None, flag("actors", note="; with --resume the run's own unless given")
     ] = None,
