@@ -153,6 +153,27 @@ def test_resume_continues_with_the_runs_own_preset(tmp_path):
     assert stored["train"]["episodes"] == 2  # the new budget is the run's from now on
 
 
+@pytest.mark.slow
+def test_a_resume_without_the_replay_files_says_so_and_the_card_records_it(tmp_path):
+    import shutil
+
+    run = tmp_path / "run"
+    args = ["train", "--preset", "smoke", "--episodes", "1", "--run-dir", str(run), "--quiet"]
+    assert runner.invoke(app, args).exit_code == 0
+    shutil.rmtree(run / "checkpoints" / "replay")  # as a committed run folder arrives
+    resume = ["train", "--resume", "--run-dir", str(run), "--episodes", "2", "--quiet"]
+    result = runner.invoke(app, resume)
+    assert result.exit_code == 0, result.output
+    assert "note: no replay memory beside" in result.output
+    assert load_checkpoint(run / "checkpoints" / "latest.pt")["progress"]["replay_restarts"] == [1]
+    # A resume that finds its memory adds nothing, and the record stays.
+    result = runner.invoke(app, [*resume[:-3], "--episodes", "3", "--quiet"])
+    assert result.exit_code == 0 and "no replay memory" not in result.output
+    out = tmp_path / "shipped.pt"
+    assert runner.invoke(app, ["ship", str(run), "--out", str(out)]).exit_code == 0
+    assert json.loads(out.with_suffix(".json").read_text())["replay_restarted_at"] == [1]
+
+
 class _Killed(Exception):
     """Stands for a SIGKILL at one chosen point of a save."""
 

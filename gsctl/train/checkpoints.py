@@ -230,6 +230,9 @@ def ship_checkpoint(
         "run_dir": str(run_dir),
         "config": config.to_dict(),
     }
+    if progress.get("replay_restarts"):
+        # Resumes that found no replay memory went on with an empty one (see Trainer).
+        card["replay_restarted_at"] = [int(e) for e in progress["replay_restarts"]]
     if evaluation is not None:
         card["evaluation"] = evaluation
     card_path = Path(out).with_suffix(".json")

@@ -191,6 +191,10 @@ class Trainer(EpisodeHook):
         self.demo = {"episodes": 0, "updates": 0}
         """Demonstration episodes played and demonstration updates made (see the module
         docstring); saved in the checkpoints' progress."""
+        self.replay_restarts: list[int] = []
+        """Episodes at which a resume found no replay memory beside a latest.pt that had
+        one (its files were not kept) and training went on with an empty memory; saved in
+        the checkpoints' progress and written into the training card."""
         if resume:
             self._restore()
             # A new budget or number of actors is the run's from now on: a later --resume
@@ -245,8 +249,11 @@ class Trainer(EpisodeHook):
         learner_state = dict(data["learner"])
         progress = data["progress"]
         replay = self.replay_files.load(progress["episode"], progress.get("replay_token"))
+        self.replay_restarts = [int(e) for e in progress.get("replay_restarts", [])]
         if replay is not None:
             learner_state["replay"] = replay["replay"]
+        elif "replay_token" in progress:
+            self.replay_restarts.append(int(progress["episode"]))
         learner_state["network"] = data["model"]
         try:
             self.learner.load_state_dict(learner_state)
@@ -301,6 +308,7 @@ class Trainer(EpisodeHook):
             "torch_rng": torch.get_rng_state(),
             "history": list(self.history),
             "demo": dict(self.demo),
+            "replay_restarts": list(self.replay_restarts),
         }
         learner_state = self.learner.state_dict()
         replay = learner_state.pop("replay", None)
