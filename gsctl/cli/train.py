@@ -181,7 +181,7 @@ def train(
                 f"episodes {trainer.episode}..{total}"
                 + (f", {trainer.config.train.actors} actors" if trainer.config.train.actors else "")
             )
-            if trainer.replay_restarts and trainer.replay_restarts[-1] == trainer.episode:
+            if trainer.replay_restarted:
                 console.print(
                     f"note: no replay memory beside {trainer.run_dir}/checkpoints/latest.pt; "
                     "training goes on with an empty one (recorded in the card)"

@@ -195,6 +195,8 @@ class Trainer(EpisodeHook):
         """Episodes at which a resume found no replay memory beside a latest.pt that had
         one (its files were not kept) and training went on with an empty memory; saved in
         the checkpoints' progress and written into the training card."""
+        self.replay_restarted = False
+        """This resume found no replay memory and starts with an empty one."""
         if resume:
             self._restore()
             # A new budget or number of actors is the run's from now on: a later --resume
@@ -253,7 +255,9 @@ class Trainer(EpisodeHook):
         if replay is not None:
             learner_state["replay"] = replay["replay"]
         elif "replay_token" in progress:
-            self.replay_restarts.append(int(progress["episode"]))
+            self.replay_restarted = True
+            if self.replay_restarts[-1:] != [int(progress["episode"])]:  # resumed there again
+                self.replay_restarts.append(int(progress["episode"]))
         learner_state["network"] = data["model"]
         try:
             self.learner.load_state_dict(learner_state)
